@@ -1,0 +1,73 @@
+"""Command-line construction of a RunConfig, shared by the serial trainer and the services.
+
+A run starts from a method preset (or a saved config.json), then takes `--level`, `--env`,
+`--seed`, `--steps` and any number of `--set section.field=value` overrides, and is validated;
+a bad value exits with one line naming the field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from common.config import POMDP_LEVELS, PRESETS, ConfigError, RunConfig, preset, set_field, \
+    update_from_dict
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags every program uses to pick its RunConfig."""
+    parser.add_argument("--method", choices=list(PRESETS), help="method preset (default bagsac)")
+    parser.add_argument("--level", choices=list(POMDP_LEVELS), help="POMDP level (default mild)")
+    parser.add_argument("--env", dest="env_id", help="highway-v0 or highway-fast-v0")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--steps", type=int, help="total env steps (default 50000)")
+    parser.add_argument("--config", type=Path, help="a saved config.json to start from")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="FIELD=VALUE", help="override any field, e.g. guidance.lambda_max=0.3")
+    parser.add_argument("--run-id", help="directory name under runs/ (default: derived, timestamped)")
+    parser.add_argument("--runs-dir", help="where run directories go (default runs)")
+
+
+def config_from_args(args: argparse.Namespace) -> RunConfig:
+    """Build and validate the RunConfig the flags describe; raises ConfigError."""
+    if args.config is not None:
+        try:
+            saved = json.loads(args.config.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"--config: cannot read {args.config}: {exc}") from exc
+        cfg = update_from_dict(RunConfig(), saved)
+        if args.method and args.method != cfg.method:
+            raise ConfigError(f"method: --method {args.method} disagrees with {args.config} "
+                              f"({cfg.method})")
+    else:
+        cfg = preset(args.method or "bagsac")
+    for flag, dotted in (("level", "pomdp.level"), ("env_id", "env.env_id"),
+                         ("seed", "train.seed"), ("steps", "train.total_steps"),
+                         ("run_id", "run_id"), ("runs_dir", "runs_dir")):
+        value = getattr(args, flag)
+        if value is not None:
+            set_field(cfg, dotted, value)
+    for item in args.overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--set: expected FIELD=VALUE, got {item!r}")
+        set_field(cfg, key.strip(), value.strip())
+    if not cfg.run_id:
+        env_short = cfg.env.env_id.replace("highway-", "").replace("-v0", "") or "highway"
+        cfg.run_id = (f"{cfg.method}-{cfg.pomdp.level}-{env_short}-s{cfg.train.seed}-"
+                      f"{time.strftime('%Y%m%d-%H%M%S')}")
+    return cfg.validate()
+
+
+def parse_config(parser: argparse.ArgumentParser, argv: list[str] | None = None
+                 ) -> tuple[argparse.Namespace, RunConfig]:
+    """Parse flags into (namespace, validated config); a ConfigError exits 2 with one line."""
+    args = parser.parse_args(argv)
+    try:
+        return args, config_from_args(args)
+    except ConfigError as exc:
+        print(f"config error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None

@@ -1,0 +1,370 @@
+"""Typed run configuration: one dataclass tree, method presets, validation.
+
+Every tunable value of a run lives here exactly once. Services and the serial trainer all
+build their components from a `RunConfig`; `validate()` names the offending field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+POMDP_LEVELS: dict[str, tuple[float, float]] = {
+    # level: (noise sigma, per-vehicle occlusion probability), paper Table "POMDP levels"
+    "full": (0.0, 0.0),
+    "mild": (0.02, 0.10),
+    "moderate": (0.05, 0.25),
+    "severe": (0.10, 0.50),
+}
+ENV_IDS = ("highway-v0", "highway-fast-v0")
+OCCLUSION_MODES = ("iid", "markov")
+GUIDANCE_MODES = ("none", "fixed", "linear", "adaptive", "threshold")
+ENSEMBLE_TARGETS = ("obs", "state")
+KINEMATIC_FEATURES = ("presence", "x", "y", "vx", "vy")
+ACTION_DIM = 2
+
+
+class ConfigError(ValueError):
+    """A config value is wrong; the message starts with the dotted field name."""
+
+
+@dataclass
+class EnvConfig:
+    """The highway-env scenario. `highway_config` is merged into highway-env's own config."""
+
+    env_id: str = "highway-fast-v0"
+    policy_frequency: int = 5
+    observed_vehicles: int = 5
+    highway_config: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def state_dim(self) -> int:
+        return self.observed_vehicles * len(KINEMATIC_FEATURES)
+
+
+@dataclass
+class PomdpConfig:
+    """Partial observability. `noise_std` / `occlusion_prob` left at None take the level's value."""
+
+    level: str = "mild"
+    noise_std: float | None = None
+    occlusion_prob: float | None = None
+    occlusion_mode: str = "iid"
+    mean_burst_length: float = 3.0
+    history_length: int = 3
+
+    @property
+    def sigma(self) -> float:
+        return POMDP_LEVELS[self.level][0] if self.noise_std is None else self.noise_std
+
+    @property
+    def p_occlude(self) -> float:
+        return POMDP_LEVELS[self.level][1] if self.occlusion_prob is None else self.occlusion_prob
+
+
+@dataclass
+class SACConfig:
+    """Networks and optimisation shared by every method (paper Sec. 4.1)."""
+
+    guided: bool = True  # False: vanilla SAC, one actor and the critic on o_t, no state anywhere
+    hidden_size: int = 128
+    num_layers: int = 2
+    lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 256
+    buffer_size: int = 50_000
+    learning_starts: int = 256
+    init_alpha: float = 0.2
+
+
+@dataclass
+class EnsembleConfig:
+    """Forward-model ensemble f_i(h_t, a_t) -> next obs or next state (paper Sec. 3.3.1)."""
+
+    enabled: bool = False
+    num_members: int = 5
+    hidden_size: int = 64
+    num_layers: int = 2
+    lr: float = 3e-4
+    batch_size: int = 256
+    buffer_size: int = 50_000
+    target: str = "obs"
+
+
+@dataclass
+class GuidanceConfig:
+    """How lambda_t, the weight of the distillation term, is chosen."""
+
+    mode: str = "adaptive"
+    lambda_fixed: float = 0.1
+    lambda_min: float = 0.01
+    lambda_max: float = 0.5
+    warmup_steps: int = 800
+    low_percentile: float = 10.0
+    high_percentile: float = 90.0
+
+
+@dataclass
+class TrainConfig:
+    """Run length, seeding, evaluation protocol and logging cadence."""
+
+    total_steps: int = 50_000
+    seed: int = 42
+    eval_every: int = 1_500
+    eval_episodes: int = 5
+    updates_per_step: float = 1.0
+    log_every: int = 10
+    progress_every: int = 500
+    torch_threads: int = 1
+
+
+@dataclass
+class RunConfig:
+    """Everything a run needs; the serial trainer and every service read the same one."""
+
+    method: str = "bagsac"
+    run_id: str = ""
+    runs_dir: str = "runs"
+    env: EnvConfig = field(default_factory=EnvConfig)
+    pomdp: PomdpConfig = field(default_factory=PomdpConfig)
+    sac: SACConfig = field(default_factory=SACConfig)
+    ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    @property
+    def history_dim(self) -> int:
+        return self.pomdp.history_length * self.env.state_dim
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def validate(self) -> "RunConfig":
+        validate(self)
+        return self
+
+
+def _preset_sac(cfg: RunConfig) -> None:
+    cfg.sac.guided = False
+    cfg.pomdp.history_length = 1
+    cfg.guidance.mode = "none"
+
+
+def _preset_gsac(cfg: RunConfig) -> None:
+    cfg.guidance.mode = "fixed"
+    cfg.guidance.lambda_fixed = 0.1
+    cfg.ensemble.enabled = True  # diagnostic only: the paper plots GSAC's disagreement (Fig. 3a)
+
+
+def _preset_fixed(cfg: RunConfig) -> None:
+    cfg.guidance.mode = "fixed"
+    cfg.guidance.lambda_fixed = 0.01
+
+
+def _preset_bagsac(cfg: RunConfig) -> None:
+    cfg.guidance.mode = "adaptive"
+    cfg.ensemble.enabled = True
+
+
+def _preset_linear(cfg: RunConfig) -> None:
+    cfg.guidance.mode = "linear"
+
+
+def _preset_threshold(cfg: RunConfig) -> None:
+    cfg.guidance.mode = "threshold"
+    cfg.ensemble.enabled = True
+
+
+def _preset_bagsac_state(cfg: RunConfig) -> None:
+    _preset_bagsac(cfg)
+    cfg.ensemble.target = "state"
+
+
+PRESETS = {
+    "sac": _preset_sac,
+    "gsac": _preset_gsac,
+    "fixed": _preset_fixed,
+    "bagsac": _preset_bagsac,
+    "linear": _preset_linear,
+    "threshold": _preset_threshold,
+    "bagsac-state": _preset_bagsac_state,
+}
+
+
+def preset(method: str, level: str = "mild", env_id: str = "highway-fast-v0", seed: int = 42,
+           total_steps: int = 50_000) -> RunConfig:
+    """The paper's configuration of `method` at a POMDP level; not yet validated."""
+    if method not in PRESETS:
+        raise ConfigError(f"method: unknown method {method!r}; choose one of {', '.join(PRESETS)}")
+    cfg = RunConfig(method=method)
+    cfg.pomdp.level = level
+    cfg.env.env_id = env_id
+    cfg.train.seed = seed
+    cfg.train.total_steps = total_steps
+    PRESETS[method](cfg)
+    return cfg
+
+
+def _field_types(obj: Any) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(obj)}
+
+
+def _coerce(path: str, value: Any, current: Any) -> Any:
+    """Convert `value` (possibly a CLI string) to the type of `current`, or raise naming `path`."""
+    if isinstance(current, bool):
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "1", "yes", "false", "0", "no"):
+            return value.lower() in ("true", "1", "yes")
+        raise ConfigError(f"{path}: expected true/false, got {value!r}")
+    if isinstance(current, dict):
+        if isinstance(value, str):
+            try:
+                value = json.loads(value)
+            except json.JSONDecodeError as exc:
+                raise ConfigError(f"{path}: expected a JSON object, got {value!r}") from exc
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path}: expected a mapping, got {value!r}")
+        return value
+    if isinstance(current, int) or isinstance(current, float) or current is None:
+        if isinstance(value, bool):
+            raise ConfigError(f"{path}: expected a number, got {value!r}")
+        try:
+            number = float(value)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{path}: expected a number, got {value!r}") from exc
+        if isinstance(current, int):
+            if not number.is_integer():
+                raise ConfigError(f"{path}: expected an integer, got {value!r}")
+            return int(number)
+        return number
+    if isinstance(current, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{path}: cannot set a value of type {type(current).__name__}")
+
+
+def set_field(cfg: RunConfig, dotted: str, value: Any) -> None:
+    """Set `cfg.<dotted>` from a (string) value, converting to the field's type."""
+    node: Any = cfg
+    parts = dotted.split(".")
+    for i, name in enumerate(parts):
+        fields = _field_types(node)
+        if name not in fields:
+            prefix = ".".join(parts[:i]) or "config"
+            raise ConfigError(f"{dotted}: unknown field {name!r} in {prefix} "
+                              f"(known: {', '.join(fields)})")
+        if i == len(parts) - 1:
+            current = getattr(node, name)
+            if dataclasses.is_dataclass(current):
+                raise ConfigError(f"{dotted}: is a section; set one of its fields")
+            setattr(node, name, _coerce(dotted, value, current))
+        else:
+            node = getattr(node, name)
+            if not dataclasses.is_dataclass(node):
+                raise ConfigError(f"{dotted}: {'.'.join(parts[:i + 1])} is not a section")
+
+
+def update_from_dict(cfg: RunConfig, values: dict[str, Any], prefix: str = "") -> RunConfig:
+    """Apply a nested mapping (e.g. a saved config.json) onto `cfg`; unknown keys are errors."""
+    for key, value in values.items():
+        dotted = f"{prefix}{key}"
+        sub = getattr(cfg, key, None) if not prefix else None
+        if isinstance(value, dict) and dataclasses.is_dataclass(sub):
+            for inner_key, inner_value in value.items():
+                set_field(cfg, f"{dotted}.{inner_key}", inner_value)
+        else:
+            set_field(cfg, dotted, value)
+    return cfg
+
+
+def from_dict(values: dict[str, Any]) -> RunConfig:
+    """Rebuild a RunConfig from `to_dict()` output, validated."""
+    return update_from_dict(RunConfig(), values).validate()
+
+
+def _require(ok: bool, path: str, message: str) -> None:
+    if not ok:
+        raise ConfigError(f"{path}: {message}")
+
+
+def _positive(value: float, path: str) -> None:
+    _require(isinstance(value, (int, float)) and math.isfinite(value) and value > 0,
+             path, f"must be > 0, got {value!r}")
+
+
+def validate(cfg: RunConfig) -> None:
+    """Raise ConfigError naming the first field that is out of range or inconsistent."""
+    _require(cfg.method in PRESETS, "method", f"unknown method {cfg.method!r}")
+    env, pomdp, sac, ens, gd, tr = cfg.env, cfg.pomdp, cfg.sac, cfg.ensemble, cfg.guidance, cfg.train
+    _require(env.env_id in ENV_IDS, "env.env_id", f"must be one of {ENV_IDS}, got {env.env_id!r}")
+    _positive(env.policy_frequency, "env.policy_frequency")
+    _require(env.observed_vehicles >= 1, "env.observed_vehicles", "must be >= 1")
+    for key in ("observation", "action"):
+        _require(key not in env.highway_config, f"env.highway_config.{key}",
+                 "is fixed by the POMDP wrapper (Kinematics, ContinuousAction)")
+
+    _require(pomdp.level in POMDP_LEVELS, "pomdp.level",
+             f"must be one of {tuple(POMDP_LEVELS)}, got {pomdp.level!r}")
+    _require(math.isfinite(pomdp.sigma) and pomdp.sigma >= 0, "pomdp.noise_std", "must be >= 0")
+    _require(0.0 <= pomdp.p_occlude < 1.0, "pomdp.occlusion_prob", "must be in [0, 1)")
+    _require(pomdp.occlusion_mode in OCCLUSION_MODES, "pomdp.occlusion_mode",
+             f"must be one of {OCCLUSION_MODES}, got {pomdp.occlusion_mode!r}")
+    _require(pomdp.mean_burst_length >= 1.0, "pomdp.mean_burst_length", "must be >= 1 step")
+    if pomdp.occlusion_mode == "markov" and pomdp.p_occlude > 0:
+        _require(pomdp.mean_burst_length >= pomdp.p_occlude / (1 - pomdp.p_occlude),
+                 "pomdp.mean_burst_length",
+                 f"must be >= p/(1-p) = {pomdp.p_occlude / (1 - pomdp.p_occlude):.3g} "
+                 "for the chain to reach the occlusion rate")
+    _require(pomdp.history_length >= 1, "pomdp.history_length", "must be >= 1")
+
+    for name in ("hidden_size", "num_layers", "batch_size", "buffer_size"):
+        _require(getattr(sac, name) >= 1, f"sac.{name}", "must be >= 1")
+    for name in ("lr", "init_alpha"):
+        _positive(getattr(sac, name), f"sac.{name}")
+    _require(0.0 < sac.gamma < 1.0, "sac.gamma", "must be in (0, 1)")
+    _require(0.0 < sac.tau <= 1.0, "sac.tau", "must be in (0, 1]")
+    _require(sac.learning_starts >= sac.batch_size, "sac.learning_starts",
+             f"must be >= sac.batch_size ({sac.batch_size})")
+    _require(sac.buffer_size >= sac.batch_size, "sac.buffer_size", "must be >= sac.batch_size")
+
+    for name in ("num_members", "hidden_size", "num_layers", "batch_size", "buffer_size"):
+        _require(getattr(ens, name) >= 1, f"ensemble.{name}", "must be >= 1")
+    _positive(ens.lr, "ensemble.lr")
+    _require(ens.target in ENSEMBLE_TARGETS, "ensemble.target",
+             f"must be one of {ENSEMBLE_TARGETS}, got {ens.target!r}")
+
+    _require(gd.mode in GUIDANCE_MODES, "guidance.mode",
+             f"must be one of {GUIDANCE_MODES}, got {gd.mode!r}")
+    _require(0.0 <= gd.lambda_min <= gd.lambda_max, "guidance.lambda_min",
+             f"must satisfy 0 <= lambda_min <= lambda_max ({gd.lambda_max})")
+    _require(gd.lambda_fixed >= 0, "guidance.lambda_fixed", "must be >= 0")
+    _require(gd.warmup_steps >= 2, "guidance.warmup_steps", "must be >= 2")
+    _require(0 <= gd.low_percentile < gd.high_percentile <= 100, "guidance.low_percentile",
+             "must satisfy 0 <= low_percentile < high_percentile <= 100")
+    if gd.mode in ("adaptive", "threshold"):
+        _require(ens.enabled, "ensemble.enabled", f"must be true for guidance.mode={gd.mode}")
+        _require(ens.num_members >= 2, "ensemble.num_members",
+                 f"must be >= 2 for guidance.mode={gd.mode} (one member has no disagreement)")
+    if not sac.guided:
+        _require(gd.mode == "none", "guidance.mode", "must be 'none' when sac.guided is false")
+        _require(not ens.enabled or ens.target == "obs", "ensemble.target",
+                 "must be 'obs' when sac.guided is false (no privileged state)")
+    else:
+        _require(gd.mode != "none", "guidance.mode", "must not be 'none' when sac.guided is true")
+
+    _require(tr.total_steps >= 1, "train.total_steps", "must be >= 1")
+    _require(tr.eval_every >= 1, "train.eval_every", "must be >= 1")
+    _require(tr.eval_episodes >= 0, "train.eval_episodes", "must be >= 0")
+    _positive(tr.updates_per_step, "train.updates_per_step")
+    _require(tr.log_every >= 1, "train.log_every", "must be >= 1")
+    _require(tr.progress_every >= 1, "train.progress_every", "must be >= 1")
+    _require(tr.torch_threads >= 1, "train.torch_threads", "must be >= 1")
+    _require(isinstance(tr.seed, int) and tr.seed >= 0, "train.seed", "must be an integer >= 0")
+    _require(all(c.isalnum() or c in "-_." for c in cfg.run_id), "run_id",
+             f"may hold only letters, digits, '-', '_' and '.', got {cfg.run_id!r}")

@@ -1,0 +1,71 @@
+"""The forward-model ensemble of BA-GSAC: trained on its own replay of (h_t, a_t, target),
+it scores incoming transitions with the pairwise disagreement u_t of paper Eq. 4.
+
+Target `obs` is the next partial observation o_{t+1} (the paper); `state` is the next full
+state s_{t+1} (the paper's proposed fix for observability blindness). Inputs and targets are
+raw, as the paper specifies.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from common import losses
+from common.config import ACTION_DIM, RunConfig
+from common.networks import BatchedEnsemble
+from common.replay import ReplayBuffer
+
+
+class DisagreementEnsemble:
+    """N forward models f_i(h, a) -> target, one batched module, and their replay."""
+
+    def __init__(self, cfg: RunConfig, seed: int):
+        ens = cfg.ensemble
+        self.cfg = cfg
+        self.state_dim = cfg.env.state_dim
+        in_dim = cfg.history_dim + ACTION_DIM
+        # Members differ only by their random init (paper Sec. 3.3.1), drawn from `seed`.
+        self.model = BatchedEnsemble(ens.num_members, in_dim, self.state_dim, ens.hidden_size,
+                                     ens.num_layers, generator=torch.Generator().manual_seed(seed))
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=ens.lr)
+        self.replay = ReplayBuffer(ens.buffer_size, {"input": (in_dim,), "target": (self.state_dim,)},
+                                   seed)
+        self.updates = 0
+
+    def target(self, transitions: dict[str, np.ndarray]) -> np.ndarray:
+        """The prediction target of each transition: o_{t+1} or s_{t+1}."""
+        if self.cfg.ensemble.target == "state":
+            return transitions["next_state"]
+        return transitions["next_history"][:, -self.state_dim:]
+
+    @staticmethod
+    def inputs(transitions: dict[str, np.ndarray]) -> np.ndarray:
+        return np.concatenate([transitions["history"], transitions["action"]], axis=1)
+
+    @torch.no_grad()
+    def disagreement(self, transitions: dict[str, np.ndarray]) -> np.ndarray:
+        """u(h_t, a_t) for each transition of a column batch, shape (B,)."""
+        x = torch.from_numpy(self.inputs(transitions))
+        return losses.disagreement(self.model(x)).numpy()
+
+    def observe(self, transitions: dict[str, np.ndarray]) -> np.ndarray:
+        """Score a batch with the current models, then add it to the ensemble's replay."""
+        u = self.disagreement(transitions)
+        self.replay.add_batch({"input": self.inputs(transitions), "target": self.target(transitions)})
+        return u
+
+    def train_step(self) -> float | None:
+        """One Adam step, each member on its own uniform minibatch; None until enough data."""
+        batch = self.cfg.ensemble.batch_size
+        if self.replay.size < batch:
+            return None
+        idx = self.replay.sample_index((self.model.members, batch))
+        x = torch.from_numpy(self.replay.data["input"][idx])
+        y = torch.from_numpy(self.replay.data["target"][idx])
+        loss = losses.ensemble_loss(self.model(x), y)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.updates += 1
+        return loss.item() / self.model.members

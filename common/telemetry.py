@@ -1,0 +1,65 @@
+"""Rerun telemetry: each process of a run writes `runs/<run_id>/<process>.rrd` with one shared
+application id and recording id, so `rerun runs/<run_id>/*.rrd` opens them as one recording.
+
+Scalars are logged on the `env_step` timeline under a fixed set of entity paths (ENTITY). Rerun
+0.41 has no log-scale plot axis, so disagreement is also logged as log10(u).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+APPLICATION_ID = "bagsac"
+TIMELINE = "env_step"
+
+
+def blueprint() -> rrb.Blueprint:
+    """The layout of a run: guidance, disagreement, returns, losses, temperatures, throughput."""
+    return rrb.Blueprint(
+        rrb.Grid(
+            rrb.TimeSeriesView(origin="/guidance", name="lambda_t"),
+            rrb.TimeSeriesView(origin="/disagreement", name="log10 disagreement u_t, u_lo, u_hi"),
+            rrb.TimeSeriesView(origin="/returns", name="episode and eval returns"),
+            rrb.TimeSeriesView(origin="/eval", name="eval: collision rate, speed, jerk"),
+            rrb.TimeSeriesView(origin="/loss", name="losses"),
+            rrb.TimeSeriesView(origin="/alpha", name="entropy temperatures"),
+            rrb.TimeSeriesView(origin="/throughput", name="env steps/s, updates/s, policy lag"),
+        ),
+        collapse_panels=True,
+    )
+
+
+def log10_or_nan(x: float) -> float:
+    return math.log10(x) if x > 0 else float("nan")
+
+
+class Telemetry:
+    """One process's rerun recording file; optionally also streamed to a live viewer."""
+
+    def __init__(self, run_dir: Path, process: str, recording_id: str, send_blueprint: bool,
+                 live_url: str | None = None):
+        self.path = Path(run_dir) / f"{process}.rrd"
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+        self.rec.set_log_time_enabled(False)
+        sinks: list = [rr.FileSink(str(self.path))]
+        if live_url:
+            sinks.append(rr.GrpcSink(live_url))
+        self.rec.set_sinks(*sinks)
+        if send_blueprint:
+            self.rec.send_blueprint(blueprint())
+
+    def scalars(self, env_step: int, values: dict[str, float]) -> None:
+        """Log each `entity: value` at `env_step`; non-finite values are skipped."""
+        self.rec.set_time(TIMELINE, sequence=int(env_step))
+        for entity, value in values.items():
+            if value is not None and math.isfinite(value):
+                self.rec.log(entity, rr.Scalars(float(value)))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()

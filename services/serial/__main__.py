@@ -1,0 +1,24 @@
+"""`python -m services.serial --method bagsac --level mild --steps 3000`: one serial run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from common.cli import add_config_arguments, parse_config
+from services.serial.trainer import SerialTrainer
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m services.serial", description=__doc__)
+    add_config_arguments(parser)
+    parser.add_argument("--live", metavar="URL", help="also stream to a rerun viewer, "
+                        "e.g. rerun+http://127.0.0.1:9876/proxy")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    args, cfg = parse_config(parser, argv)
+    summary = SerialTrainer(cfg, live_url=args.live, quiet=args.quiet).run()
+    print(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()
