@@ -9,6 +9,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import types
+import typing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -209,19 +211,19 @@ def preset(method: str, level: str = "mild", env_id: str = "highway-fast-v0", se
     return cfg
 
 
-def _field_types(obj: Any) -> dict[str, dataclasses.Field]:
-    return {f.name: f for f in dataclasses.fields(obj)}
-
-
-def _coerce(path: str, value: Any, current: Any) -> Any:
-    """Convert `value` (possibly a CLI string) to the type of `current`, or raise naming `path`."""
-    if isinstance(current, bool):
+def _coerce(path: str, value: Any, hint: Any) -> Any:
+    """Convert `value` (possibly a CLI string) to the field type `hint`, or raise naming `path`."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
+            return None
+        hint = next(arg for arg in typing.get_args(hint) if arg is not type(None))
+    if hint is bool:
         if isinstance(value, bool):
             return value
         if isinstance(value, str) and value.lower() in ("true", "1", "yes", "false", "0", "no"):
             return value.lower() in ("true", "1", "yes")
         raise ConfigError(f"{path}: expected true/false, got {value!r}")
-    if isinstance(current, dict):
+    if typing.get_origin(hint) is dict:
         if isinstance(value, str):
             try:
                 value = json.loads(value)
@@ -230,44 +232,41 @@ def _coerce(path: str, value: Any, current: Any) -> Any:
         if not isinstance(value, dict):
             raise ConfigError(f"{path}: expected a mapping, got {value!r}")
         return value
-    if isinstance(current, int) or isinstance(current, float) or current is None:
-        if isinstance(value, bool):
-            raise ConfigError(f"{path}: expected a number, got {value!r}")
+    if hint in (int, float):
         try:
+            if isinstance(value, bool):
+                raise ValueError
             number = float(value)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"{path}: expected a number, got {value!r}") from exc
-        if isinstance(current, int):
+        except (TypeError, ValueError):
+            raise ConfigError(f"{path}: expected a number, got {value!r}") from None
+        if hint is int:
             if not number.is_integer():
                 raise ConfigError(f"{path}: expected an integer, got {value!r}")
             return int(number)
         return number
-    if isinstance(current, str):
-        if not isinstance(value, str):
-            raise ConfigError(f"{path}: expected a string, got {value!r}")
-        return value
-    raise ConfigError(f"{path}: cannot set a value of type {type(current).__name__}")
+    if not isinstance(value, str):
+        raise ConfigError(f"{path}: expected a string, got {value!r}")
+    return value
 
 
 def set_field(cfg: RunConfig, dotted: str, value: Any) -> None:
-    """Set `cfg.<dotted>` from a (string) value, converting to the field's type."""
+    """Set `cfg.<dotted>` from a (string) value, converting to the field's declared type."""
     node: Any = cfg
     parts = dotted.split(".")
     for i, name in enumerate(parts):
-        fields = _field_types(node)
-        if name not in fields:
+        hints = typing.get_type_hints(type(node))
+        if name not in hints:
             prefix = ".".join(parts[:i]) or "config"
             raise ConfigError(f"{dotted}: unknown field {name!r} in {prefix} "
-                              f"(known: {', '.join(fields)})")
-        if i == len(parts) - 1:
-            current = getattr(node, name)
-            if dataclasses.is_dataclass(current):
+                              f"(known: {', '.join(hints)})")
+        if dataclasses.is_dataclass(hints[name]):
+            if i == len(parts) - 1:
                 raise ConfigError(f"{dotted}: is a section; set one of its fields")
-            setattr(node, name, _coerce(dotted, value, current))
-        else:
             node = getattr(node, name)
-            if not dataclasses.is_dataclass(node):
-                raise ConfigError(f"{dotted}: {'.'.join(parts[:i + 1])} is not a section")
+        elif i == len(parts) - 1:
+            setattr(node, name, _coerce(dotted, value, hints[name]))
+        else:
+            raise ConfigError(f"{dotted}: {'.'.join(parts[:i + 1])} is not a section")
 
 
 def update_from_dict(cfg: RunConfig, values: dict[str, Any], prefix: str = "") -> RunConfig:
@@ -327,8 +326,8 @@ def validate(cfg: RunConfig) -> None:
         _require(getattr(sac, name) >= 1, f"sac.{name}", "must be >= 1")
     for name in ("lr", "init_alpha"):
         _positive(getattr(sac, name), f"sac.{name}")
-    _require(0.0 < sac.gamma < 1.0, "sac.gamma", "must be in (0, 1)")
-    _require(0.0 < sac.tau <= 1.0, "sac.tau", "must be in (0, 1]")
+    _require(0.0 < sac.gamma < 1.0, "sac.gamma", f"must be in (0, 1), got {sac.gamma!r}")
+    _require(0.0 < sac.tau <= 1.0, "sac.tau", f"must be in (0, 1], got {sac.tau!r}")
     _require(sac.learning_starts >= sac.batch_size, "sac.learning_starts",
              f"must be >= sac.batch_size ({sac.batch_size})")
     _require(sac.buffer_size >= sac.batch_size, "sac.buffer_size", "must be >= sac.batch_size")

@@ -28,7 +28,7 @@ class DisagreementEnsemble:
         # Members differ only by their random init (paper Sec. 3.3.1), drawn from `seed`.
         self.model = BatchedEnsemble(ens.num_members, in_dim, self.state_dim, ens.hidden_size,
                                      ens.num_layers, generator=torch.Generator().manual_seed(seed))
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=ens.lr)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=ens.lr, fused=True)
         self.replay = ReplayBuffer(ens.buffer_size, {"input": (in_dim,), "target": (self.state_dim,)},
                                    seed)
         self.updates = 0

@@ -84,7 +84,7 @@ class GSACLearner:
             self.guiding_temp = Temperature(sac.init_alpha, -float(ACTION_DIM))
             modules.update(guiding=self.guiding, distill=self.distill,
                            guiding_temp=self.guiding_temp)
-        self.optimizers = {name: torch.optim.Adam(m.parameters(), lr=sac.lr)
+        self.optimizers = {name: torch.optim.Adam(m.parameters(), lr=sac.lr, fused=True)
                            for name, m in modules.items()}
         self.updates = 0
 

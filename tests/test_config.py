@@ -1,0 +1,93 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from common.cli import add_config_arguments, config_from_args
+from common.config import PRESETS, ConfigError, RunConfig, from_dict, preset, set_field
+
+import argparse
+
+
+def parse(argv):
+    parser = argparse.ArgumentParser()
+    add_config_arguments(parser)
+    return config_from_args(parser.parse_args(argv))
+
+
+def test_presets_match_the_paper():
+    bagsac = preset("bagsac").validate()
+    assert (bagsac.guidance.mode, bagsac.guidance.lambda_min, bagsac.guidance.lambda_max) == \
+        ("adaptive", 0.01, 0.5)
+    assert (bagsac.ensemble.num_members, bagsac.guidance.warmup_steps,
+            bagsac.pomdp.history_length) == (5, 800, 3)
+    assert bagsac.ensemble.target == "obs"
+    assert preset("bagsac-state").ensemble.target == "state"
+    sac = preset("sac").validate()
+    assert (sac.sac.guided, sac.pomdp.history_length, sac.guidance.mode) == (False, 1, "none")
+    assert preset("gsac").guidance.lambda_fixed == 0.1
+    assert preset("fixed").guidance.lambda_fixed == 0.01
+    assert preset("linear").guidance.mode == "linear"
+    assert preset("threshold").guidance.mode == "threshold"
+    shared = preset("fixed").sac
+    assert (shared.hidden_size, shared.num_layers, shared.lr, shared.gamma, shared.buffer_size,
+            shared.batch_size, shared.tau) == (128, 2, 3e-4, 0.99, 50_000, 256, 0.005)
+    for name in PRESETS:
+        preset(name).validate()
+
+
+def test_config_round_trips_through_json():
+    cfg = preset("bagsac-state", level="severe", seed=123).validate()
+    cfg.run_id = "x"
+    again = from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert again == cfg
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--set", "guidance.lambda_min=0.9"], "guidance.lambda_min"),
+    (["--set", "sac.gamma=1.5"], "sac.gamma"),
+    (["--set", "sac.lrr=1"], "sac.lrr"),
+    (["--set", "sac.batch_size=abc"], "sac.batch_size"),
+    (["--set", "pomdp.occlusion_mode=bursty"], "pomdp.occlusion_mode"),
+    (["--set", "ensemble.num_members=1"], "ensemble.num_members"),
+    (["--set", "env.highway_config={\"observation\": {}}"], "env.highway_config.observation"),
+    (["--method", "sac", "--set", "guidance.mode=fixed"], "guidance.mode"),
+    (["--env", "highway-v9"], "env.env_id"),
+    (["--steps", "0"], "train.total_steps"),
+    (["--run-id", "a/b"], "run_id"),
+    (["--set", "pomdp.occlusion_mode=markov", "--set", "pomdp.occlusion_prob=0.8",
+      "--set", "pomdp.mean_burst_length=2"], "pomdp.mean_burst_length"),
+])
+def test_bad_values_name_the_field(argv, field):
+    with pytest.raises(ConfigError) as info:
+        parse(argv)
+    assert str(info.value).startswith(field)
+
+
+def test_overrides_are_typed():
+    cfg = parse(["--method", "gsac", "--level", "severe", "--seed", "3", "--set",
+                 "guidance.lambda_fixed=0.2", "--set", "ensemble.enabled=false"])
+    assert cfg.guidance.lambda_fixed == 0.2 and cfg.ensemble.enabled is False
+    assert cfg.pomdp.sigma == 0.10 and cfg.pomdp.p_occlude == 0.50 and cfg.train.seed == 3
+    assert cfg.run_id.startswith("gsac-severe-fast-s3-")
+
+
+def test_saved_config_refuses_a_different_method(tmp_path):
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(preset("bagsac").to_dict()))
+    assert parse(["--config", str(path)]).method == "bagsac"
+    with pytest.raises(ConfigError, match="^method"):
+        parse(["--config", str(path), "--method", "sac"])
+
+
+def test_set_field_rejects_sections():
+    with pytest.raises(ConfigError, match="^sac: is a section"):
+        set_field(RunConfig(), "sac", "1")
+
+
+def test_cli_prints_one_line_and_exits_2():
+    proc = subprocess.run([sys.executable, "-m", "services.serial", "--set", "sac.tau=0"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == ["config error: sac.tau: must be in (0, 1], got 0.0"]
