@@ -102,9 +102,13 @@ class EnvLoop:
         self.state, self.history = env.reset()
         self.steps = 0
 
+    def guiding_turn(self) -> bool:
+        """Whether the next step is the guiding actor's (even steps of a guided method)."""
+        return self.guided and self.steps % 2 == 0
+
     def step(self) -> tuple[dict[str, np.ndarray | float], EpisodeStats | None]:
         """Act, step the env, and return the transition (and the episode's stats if it ended)."""
-        use_guiding = self.guided and self.steps % 2 == 0
+        use_guiding = self.guiding_turn()
         action = self.policy.act(self.history, self.state if use_guiding else None)
         out = self.env.step(action)
         transition: dict[str, np.ndarray | float] = {

@@ -125,6 +125,19 @@ class TrainConfig:
 
 
 @dataclass
+class ClusterConfig:
+    """How the distributed program splits a run; the serial trainer ignores it."""
+
+    actors: int = 2
+    envs_per_actor: int = 1
+    eval_actor: bool = True
+    publish_every: int = 8  # transitions per message per actor
+    weights_every: int = 20  # P: the learner publishes weights every P updates
+    progress_every_s: float = 0.25
+    actor_lead: int = 256  # env steps an actor may run ahead of what the learner consumed
+
+
+@dataclass
 class RunConfig:
     """Everything a run needs; the serial trainer and every service read the same one."""
 
@@ -137,6 +150,7 @@ class RunConfig:
     ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
 
     @property
     def history_dim(self) -> int:
@@ -287,6 +301,26 @@ def from_dict(values: dict[str, Any]) -> RunConfig:
     return update_from_dict(RunConfig(), values).validate()
 
 
+PROCESS_LOCAL_FIELDS = ("runs_dir", "train.progress_every", "train.torch_threads")
+
+
+def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in values.items():
+        if isinstance(value, dict) and key != "highway_config":
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def config_differences(mine: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
+    """Fields (dotted) where two configs of one run disagree, ignoring process-local ones."""
+    a, b = _flatten(mine), _flatten(theirs)
+    return sorted(k for k in set(a) | set(b)
+                  if k not in PROCESS_LOCAL_FIELDS and a.get(k) != b.get(k))
+
+
 def _require(ok: bool, path: str, message: str) -> None:
     if not ok:
         raise ConfigError(f"{path}: {message}")
@@ -365,5 +399,9 @@ def validate(cfg: RunConfig) -> None:
     _require(tr.progress_every >= 1, "train.progress_every", "must be >= 1")
     _require(tr.torch_threads >= 1, "train.torch_threads", "must be >= 1")
     _require(isinstance(tr.seed, int) and tr.seed >= 0, "train.seed", "must be an integer >= 0")
+    cl = cfg.cluster
+    for name in ("actors", "envs_per_actor", "publish_every", "weights_every", "actor_lead"):
+        _require(getattr(cl, name) >= 1, f"cluster.{name}", f"must be >= 1, got {getattr(cl, name)!r}")
+    _positive(cl.progress_every_s, "cluster.progress_every_s")
     _require(all(c.isalnum() or c in "-_." for c in cfg.run_id), "run_id",
              f"may hold only letters, digits, '-', '_' and '.', got {cfg.run_id!r}")

@@ -1,0 +1,136 @@
+"""What every distributed service does the same way: flags, joining the run (refusing a config
+that disagrees with the running services'), telemetry and metrics files, clean shutdown."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+
+from common import wire
+from common.acting import ActingPolicy
+from common.bus import DEFAULT_ENDPOINT, Node, open_session
+from common.cli import add_config_arguments, parse_config
+from common.config import RunConfig, config_differences
+from common.keys import Keys
+from common.metrics import MetricsWriter
+from common.telemetry import Telemetry
+
+
+def service_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    add_config_arguments(parser)
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help=f"zenoh router endpoint(s) (default {DEFAULT_ENDPOINT})")
+    parser.add_argument("--instance", default="0", help="instance id within the service")
+    parser.add_argument("--live", metavar="URL", help="also stream telemetry to a rerun viewer")
+    return parser
+
+
+def weight_shapes(cfg: RunConfig) -> dict[str, tuple[int, ...]]:
+    """Names and shapes of the published policy tensors."""
+    return {k: tuple(v.shape) for k, v in policy_state(ActingPolicy.fresh(cfg)).items()}
+
+
+def policy_state(policy: ActingPolicy) -> dict[str, torch.Tensor]:
+    modules = {"control": policy.control, "guiding": policy.guiding}
+    return {f"{name}.{k}": v for name, m in modules.items() if m is not None
+            for k, v in m.state_dict().items()}
+
+
+def load_policy_state(policy: ActingPolicy, arrays: dict[str, Any], version: int) -> None:
+    """Copy published weights (already validated against `weight_shapes`) into `policy`."""
+    for name, module in (("control", policy.control), ("guiding", policy.guiding)):
+        if module is not None:
+            prefix = f"{name}."
+            module.load_state_dict({k[len(prefix):]: torch.from_numpy(v.copy())
+                                    for k, v in arrays.items() if k.startswith(prefix)})
+    policy.version = version
+
+
+def refuse_if_config_differs(session: Any, keys: Keys, cfg: RunConfig, me: str) -> None:
+    """Ask every running service of the run for its config; exit 2 naming the fields that differ."""
+    mine = cfg.to_dict()
+    for reply in session.get(keys.all_status, timeout=1.5):
+        if reply.ok is None:
+            continue
+        try:
+            status = json.loads(reply.ok.payload.to_bytes())
+            theirs, who = status["config"], f"{status['service']}-{status['instance']}"
+        except (ValueError, KeyError, TypeError):
+            continue
+        diffs = config_differences(mine, theirs)
+        if diffs:
+            detail = "; ".join(f"{d}: {_lookup(mine, d)!r} here, {_lookup(theirs, d)!r} in {who}"
+                               for d in diffs[:4])
+            print(f"config error: {me} refuses to join run {cfg.run_id}: {detail}",
+                  file=sys.stderr, flush=True)
+            raise SystemExit(2)
+
+
+def _lookup(values: dict[str, Any], dotted: str) -> Any:
+    node: Any = values
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+class ServiceContext:
+    """Session, bus node, schemas, telemetry and metrics of one service process."""
+
+    def __init__(self, service: str, argv: list[str] | None, description: str,
+                 status: Callable[[], dict[str, Any]], send_blueprint: bool = False,
+                 extra_args: Callable[[argparse.ArgumentParser], None] | None = None):
+        parser = service_parser(f"python -m services.{service}", description)
+        if extra_args is not None:
+            extra_args(parser)
+        self.args, self.cfg = parse_config(parser, argv)
+        cfg = self.cfg
+        torch.set_num_threads(cfg.train.torch_threads)
+        self.service, self.instance = service, self.args.instance
+        self.name = f"{service}-{self.instance}"
+        self.keys = Keys(cfg.run_id)
+        self.session = open_session(self.args.connect or [DEFAULT_ENDPOINT])
+        refuse_if_config_differs(self.session, self.keys, cfg, self.name)
+        self.schemas = wire.Schemas(cfg, weight_shapes(cfg))
+        self._status = status
+        self.started = time.monotonic()
+        self.node = Node(self.session, self.keys, service, self.instance, self.status)
+        self.run_dir = Path(cfg.runs_dir) / cfg.run_id
+        self.telemetry = Telemetry(self.run_dir, self.name, cfg.run_id, send_blueprint,
+                                   live_url=self.args.live)
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, self._on_signal)
+
+    def status(self) -> dict[str, Any]:
+        return {"config": self.cfg.to_dict(), "uptime_s": round(time.monotonic() - self.started, 1),
+                **self._status()}
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.node.stop_reason = f"signal {signal.Signals(signum).name}"
+        self.node.stop.set()
+
+    def metrics(self, filename: str) -> MetricsWriter:
+        return MetricsWriter(self.run_dir / filename)
+
+    def say(self, text: str) -> None:
+        print(f"[{self.name}] {text}", flush=True)
+
+    def publish(self, publisher: Any, schema: wire.Schema, scalars: dict[str, Any],
+                arrays: dict[str, Any] | None = None) -> None:
+        publisher.put(wire.encode(schema, {"sender": self.name, **scalars}, arrays or {}))
+
+    def close(self) -> None:
+        reason = self.node.stop_reason or "finished"
+        self.telemetry.close()
+        self.node.close()
+        self.session.close()
+        self.say(f"stopped ({reason}); dropped payloads: {dict(self.node.drops.counts) or 0}")

@@ -1,0 +1,163 @@
+"""The actor service: steps occluded highway-env instances with the alternating-actor protocol
+and publishes column batches of transitions; role `eval` scores the deterministic control
+actor every `train.eval_every` global env steps.
+
+It adopts the newest weights it has received, tags each transition with that policy version,
+and pauses while it is more than `cluster.actor_lead` steps ahead of the learner.
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+
+from common.acting import ActingPolicy, EnvLoop, evaluate
+from common.pomdp import PomdpEnv
+from common.service import ServiceContext, load_policy_state
+
+EVAL_SEED_OFFSET = 10_000  # the serial trainer's eval scenarios, so both modes score alike
+WAIT_NOTICE_S = 10.0
+
+
+class ActorService:
+    def __init__(self, argv: list[str] | None = None):
+        self.sent = 0
+        self.episodes = 0
+        self.paused_s = 0.0
+        self.progress: dict[str, Any] | None = None
+        self.ctx = ServiceContext("actor", argv, __doc__ or "", self.counters,
+                                  extra_args=lambda p: p.add_argument(
+                                      "--role", choices=["train", "eval"], default="train"))
+        ctx, cfg = self.ctx, self.ctx.cfg
+        self.role = ctx.args.role
+        self.policy = ActingPolicy.fresh(cfg)
+        self.weights = ctx.node.inbox(ctx.keys.weights, ctx.schemas.weights, latest_only=True)
+        self.progress_in = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, latest_only=True)
+        index = int(ctx.instance) if ctx.instance.isdigit() else zlib.crc32(ctx.instance.encode()) % 997
+        if self.role == "train":
+            self.loops = [EnvLoop(PomdpEnv(cfg.env, cfg.pomdp,
+                                           cfg.train.seed + 1000 * (index + 1) + e), self.policy, cfg)
+                          for e in range(cfg.cluster.envs_per_actor)]
+            self.tx = ctx.node.publisher(ctx.keys.transitions(ctx.name))
+            self.episode_tx = ctx.node.publisher(ctx.keys.episodes(ctx.name))
+        else:
+            self.eval_env = PomdpEnv(cfg.env, cfg.pomdp, cfg.train.seed + EVAL_SEED_OFFSET)
+            self.eval_tx = ctx.node.publisher(ctx.keys.eval)
+            self.evals_done = 0
+
+    def counters(self) -> dict[str, Any]:
+        return {"role": getattr(self, "role", "?"), "sent": self.sent, "episodes": self.episodes,
+                "policy_version": self.policy.version if hasattr(self, "policy") else 0,
+                "paused_s": round(self.paused_s, 1)}
+
+    def _poll(self) -> None:
+        for msg in self.weights.drain():
+            if msg.scalars["policy_version"] > self.policy.version:
+                load_policy_state(self.policy, msg.arrays, msg.scalars["policy_version"])
+        for msg in self.progress_in.drain():
+            self.progress = msg.scalars
+
+    def _learner_done(self) -> bool:
+        return bool(self.progress and self.progress["done"])
+
+    def _acked(self) -> int:
+        return self.progress["inserted"].get(self.ctx.name, 0) if self.progress else 0
+
+    def _global_step(self, pending: int) -> int:
+        """This actor's estimate of the global env-step count of its newest transition."""
+        learner_steps = self.progress["env_step"] if self.progress else 0
+        return learner_steps + self.sent - self._acked() + pending
+
+    def _too_far_ahead(self) -> bool:
+        """Rate control: in-flight steps or the learner's unconsumed backlog exceed the lead."""
+        cfg = self.ctx.cfg
+        lead = cfg.cluster.actor_lead
+        if self.progress is None:
+            return self.sent >= lead
+        acked = self._acked()
+        consumed = cfg.sac.learning_starts + self.progress["updates"] / cfg.train.updates_per_step
+        backlog = self.progress["env_step"] - consumed
+        return self.sent - acked > lead or backlog > lead
+
+    def run(self) -> None:
+        try:
+            self._run_train() if self.role == "train" else self._run_eval()
+        finally:
+            self.ctx.close()
+
+    def _wait(self, what: str, last_notice: float) -> float:
+        time.sleep(0.005)
+        self.paused_s += 0.005
+        if time.monotonic() - last_notice > WAIT_NOTICE_S:
+            self.ctx.say(f"waiting for {what}")
+            return time.monotonic()
+        return last_notice
+
+    def _run_train(self) -> None:
+        ctx, cfg = self.ctx, self.ctx.cfg
+        pending: list[dict[str, Any]] = []
+        notice = time.monotonic()
+        while not ctx.node.stop.is_set() and not self._learner_done():
+            self._poll()
+            if self.progress and self.progress["env_step"] >= cfg.train.total_steps:
+                break
+            if self._too_far_ahead():
+                notice = self._wait(f"the learner's progress on {ctx.keys.progress}", notice)
+                continue
+            for loop in self.loops:
+                guided = loop.guiding_turn()
+                transition, finished = loop.step()
+                transition["policy_version"] = self.policy.version
+                transition["guided_step"] = guided
+                pending.append(transition)
+                if finished is not None:
+                    self.episodes += 1
+                    step = self._global_step(len(pending))
+                    ctx.publish(self.episode_tx, ctx.schemas.episode,
+                                {"env_step": step, "policy_version": self.policy.version,
+                                 **asdict(finished)})
+                    ctx.telemetry.scalars(step, {
+                        f"returns/episode/{ctx.name}": finished.episode_return,
+                        f"returns/crashed/{ctx.name}": float(finished.crashed)})
+            if len(pending) >= cfg.cluster.publish_every:
+                self._publish(pending)
+                pending = []
+        for loop in self.loops:
+            loop.env.close()
+
+    def _publish(self, rows: list[dict[str, Any]]) -> None:
+        ctx = self.ctx
+        schema = ctx.schemas.transitions
+        columns = {name: np.stack([np.asarray(r[name]) for r in rows]).astype(spec.dtype)
+                   for name, spec in schema.arrays.items()}
+        ctx.publish(self.tx, schema, {"seq": self.sent}, columns)
+        self.sent += len(rows)
+
+    def _run_eval(self) -> None:
+        ctx, cfg = self.ctx, self.ctx.cfg
+        every, total = cfg.train.eval_every, cfg.train.total_steps
+        next_eval, notice = every, time.monotonic()
+        while not ctx.node.stop.is_set() and next_eval <= total:
+            self._poll()
+            if not self.progress or self.progress["env_step"] < next_eval:
+                if self._learner_done():
+                    break
+                notice = self._wait(f"env step {next_eval} on {ctx.keys.progress}", notice)
+                continue
+            result = evaluate(self.policy, self.eval_env, cfg, cfg.train.seed + EVAL_SEED_OFFSET)
+            fields = asdict(result)
+            returns = np.asarray(fields.pop("returns"), dtype=np.float64)
+            ctx.publish(self.eval_tx, ctx.schemas.eval,
+                        {"env_step": next_eval, "policy_version": self.policy.version, **fields},
+                        {"returns": returns})
+            ctx.telemetry.scalars(next_eval, {"returns/eval": result.mean_return,
+                                              "eval/collision_rate": result.collision_rate})
+            ctx.say(f"eval at env step {next_eval}: return {result.mean_return:.1f}, "
+                    f"collisions {result.collision_rate:.0%} (policy v{self.policy.version})")
+            self.evals_done += 1
+            next_eval += every
+        self.eval_env.close()

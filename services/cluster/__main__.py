@@ -1,0 +1,287 @@
+"""The local cluster: `python -m services.cluster up|down|status`.
+
+`up` writes the run's config, starts a zenoh router and the learner, ensemble, actors and eval
+actor as separate processes (each talking only through zenoh), shows one combined progress
+line, and returns at the end of the run with a summary and the recording's path. `down` stops
+every process of the current run (a clean `control` stop first, so .rrd files are complete);
+`status` asks every service for its counters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from common import wire
+from common.bus import open_session
+from common.cli import add_config_arguments, parse_config
+from common.config import RunConfig
+from common.keys import Keys
+
+CURRENT = ".current"  # runs/.current holds the id of the newest cluster run
+STOP_GRACE_S = 20.0
+
+
+def run_dir_of(cfg: RunConfig) -> Path:
+    return Path(cfg.runs_dir) / cfg.run_id
+
+
+def service_commands(cfg: RunConfig, config_path: Path, endpoint: str,
+                     live: str | None) -> dict[str, list[str]]:
+    """name -> argv of every service process of the run."""
+    py = [sys.executable, "-m"]
+    common = ["--config", str(config_path), "--connect", endpoint] + (["--live", live] if live else [])
+    commands = {"learner-0": py + ["services.learner"] + common}
+    if cfg.ensemble.enabled:
+        commands["ensemble-0"] = py + ["services.ensemble"] + common
+    for i in range(cfg.cluster.actors):
+        commands[f"actor-{i}"] = py + ["services.actor", "--instance", str(i)] + common
+    if cfg.cluster.eval_actor and cfg.train.eval_episodes:
+        commands["actor-eval"] = py + ["services.actor", "--instance", "eval", "--role", "eval"] + common
+    return commands
+
+
+class Monitor:
+    """A zenoh client that watches progress, lambda, eval and liveliness for the progress line."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, schemas: wire.Schemas):
+        self.progress: dict[str, Any] = {}
+        self.lam: dict[str, Any] = {}
+        self.eval: dict[str, Any] = {}
+        self.alive: set[str] = set()
+        self.schemas = schemas
+        self._subs = [
+            session.declare_subscriber(keys.progress, self._sink(schemas.progress, "progress")),
+            session.declare_subscriber(keys.lam, self._sink(schemas.lam, "lam")),
+            session.declare_subscriber(keys.eval, self._sink(schemas.eval, "eval")),
+            session.liveliness().declare_subscriber(keys.all_alive, self._on_alive, history=True),
+        ]
+
+    def _sink(self, schema: wire.Schema, attr: str):
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                setattr(self, attr, wire.decode(sample.payload.to_bytes(), schema).scalars)
+            except wire.WireError:
+                pass  # the services count and report bad payloads; the view just skips them
+        return on_sample
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        name = "-".join(str(sample.key_expr).split("/")[-2:])
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.alive.add(name)
+        else:
+            self.alive.discard(name)
+
+    def line(self, cfg: RunConfig, names: list[str], elapsed: float) -> str:
+        p = self.progress
+        parts = [f"[{elapsed:5.0f}s] env {p.get('env_step', 0)}/{cfg.train.total_steps}",
+                 f"{p.get('env_steps_per_s', 0.0):.0f} env/s", f"{p.get('updates_per_s', 0.0):.0f} upd/s",
+                 f"lambda {p.get('lambda', float('nan')):.3f}"]
+        if self.lam.get("u") is not None:
+            parts.append(f"u {self.lam['u']:.2e}")
+        if self.eval:
+            parts.append(f"eval {self.eval['mean_return']:.1f} @{self.eval['env_step']}")
+        parts.append(" ".join(f"{n}{'+' if n in self.alive else '-'}" for n in names))
+        return " | ".join(parts)
+
+
+def up(args: argparse.Namespace, cfg: RunConfig) -> int:
+    if args.actors is not None:
+        cfg.cluster.actors = args.actors
+        cfg.validate()
+    run_dir = run_dir_of(cfg)
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    config_path = run_dir / "config.json"
+    config_path.write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+    (Path(cfg.runs_dir) / CURRENT).write_text(cfg.run_id + "\n")
+    endpoint = f"tcp/127.0.0.1:{args.port}"
+    procs: dict[str, subprocess.Popen] = {}
+
+    def start(name: str, argv: list[str]) -> None:
+        log = (run_dir / "logs" / f"{name}.log").open("w")
+        procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
+                                       env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                                       start_new_session=True)
+
+    start("router", [sys.executable, "-m", "services.router", "--listen", endpoint])
+    (run_dir / "pids.json").write_text(json.dumps({"router": procs["router"].pid}))
+    session = open_session([endpoint], timeout_s=30.0)
+    commands = service_commands(cfg, config_path, endpoint, args.live)
+    for name, argv in commands.items():
+        start(name, argv)
+    (run_dir / "pids.json").write_text(json.dumps({n: p.pid for n, p in procs.items()}))
+    print(f"run {cfg.run_id}: {cfg.method} / {cfg.pomdp.level} / {cfg.env.env_id}, "
+          f"{cfg.cluster.actors} actors, {cfg.train.total_steps} steps; logs in {run_dir / 'logs'}",
+          flush=True)
+    monitor = Monitor(session, Keys(cfg.run_id), wire.Schemas(cfg, {}))
+    names = list(commands)
+    start_t = time.monotonic()
+    reported: set[str] = set()
+    interrupted = False
+    try:
+        while procs["learner-0"].poll() is None:
+            time.sleep(args.refresh)
+            print(monitor.line(cfg, names, time.monotonic() - start_t), flush=True)
+            for name, proc in procs.items():
+                if proc.poll() not in (None, 0) and name not in reported:
+                    reported.add(name)
+                    print(f"{name} exited with code {proc.returncode}; see {run_dir / 'logs' / name}.log",
+                          flush=True)
+    except KeyboardInterrupt:
+        interrupted = True
+        print("interrupted: stopping the run", flush=True)
+    stop_processes(session, cfg, procs, "make up finished" if not interrupted else "interrupted")
+    session.close()
+    summary_path = run_dir / "summary.json"
+    if summary_path.exists():
+        summary = json.loads(summary_path.read_text())
+        print(f"done: {summary['env_steps']} env steps, {summary['updates']} updates in "
+              f"{summary['wall_seconds']:.0f}s ({summary['env_steps_per_s']:.1f} env/s, "
+              f"{summary['updates_per_s']:.1f} upd/s), last eval return "
+              f"{summary['last_eval_return']}, policy lag {summary['policy_lag']:.1f} updates")
+    print(f"recording: rerun {run_dir}/*.rrd   (or: make view)")
+    return 0 if summary_path.exists() and not interrupted else 1
+
+
+def send_stop(session: zenoh.Session, run_id: str, reason: str) -> None:
+    session.put(Keys(run_id).control, wire.encode(
+        wire.CONTROL, {"sender": "cluster", "command": "stop", "reason": reason}, {}))
+
+
+def stop_processes(session: zenoh.Session | None, cfg: RunConfig,
+                   procs: dict[str, subprocess.Popen], reason: str) -> None:
+    """Clean stop over zenoh, then SIGTERM, then SIGKILL; the router goes last."""
+    services = {n: p for n, p in procs.items() if n != "router"}
+    if session is not None:
+        send_stop(session, cfg.run_id, reason)
+    wait_all(services.values(), STOP_GRACE_S)
+    for proc in list(services.values()) + [procs["router"]]:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    wait_all(procs.values(), 10.0)
+    for proc in procs.values():
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def wait_all(procs: Any, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    for proc in procs:
+        try:
+            proc.wait(timeout=max(deadline - time.monotonic(), 0.01))
+        except subprocess.TimeoutExpired:
+            pass
+
+
+def current_run(runs_dir: Path) -> tuple[RunConfig, dict[str, int]] | None:
+    from common.config import from_dict
+
+    marker = runs_dir / CURRENT
+    if not marker.exists():
+        return None
+    run_dir = runs_dir / marker.read_text().strip()
+    cfg = from_dict(json.loads((run_dir / "config.json").read_text()))
+    pids = json.loads((run_dir / "pids.json").read_text()) if (run_dir / "pids.json").exists() else {}
+    return cfg, pids
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except OSError:
+        return False
+    try:  # a zombie child of an exited `up` counts as gone
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def down(args: argparse.Namespace) -> int:
+    found = current_run(Path(args.runs_dir))
+    if found is None:
+        print("no cluster run found")
+        return 0
+    cfg, pids = found
+    live = {n: pid for n, pid in pids.items() if pid_alive(pid)}
+    if not live:
+        print(f"run {cfg.run_id}: nothing running")
+        return 0
+    if "router" in live:
+        try:
+            session = zenoh.open(_client(args.port))
+            send_stop(session, cfg.run_id, "make down")
+            session.close()
+        except zenoh.ZError:
+            pass
+    deadline = time.monotonic() + STOP_GRACE_S
+    while time.monotonic() < deadline and any(pid_alive(p) for n, p in live.items() if n != "router"):
+        time.sleep(0.2)
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for pid in live.values():
+            if pid_alive(pid):
+                os.kill(pid, sig)
+        time.sleep(1.0)
+    left = [n for n, p in live.items() if pid_alive(p)]
+    print(f"run {cfg.run_id}: stopped {', '.join(live)}" + (f"; still running: {left}" if left else ""))
+    return 1 if left else 0
+
+
+def _client(port: int) -> zenoh.Config:
+    from common.bus import client_config
+
+    return client_config([f"tcp/127.0.0.1:{port}"])
+
+
+def status(args: argparse.Namespace) -> int:
+    found = current_run(Path(args.runs_dir))
+    if found is None:
+        print("no cluster run found")
+        return 0
+    cfg, _ = found
+    try:
+        session = zenoh.open(_client(args.port))
+    except zenoh.ZError:
+        print(f"run {cfg.run_id}: no router on port {args.port} (not running)")
+        return 1
+    replies = [json.loads(r.ok.payload.to_bytes()) for r in
+               session.get(Keys(cfg.run_id).all_status, timeout=2.0) if r.ok is not None]
+    session.close()
+    print(f"run {cfg.run_id}: {len(replies)} services answering")
+    for body in sorted(replies, key=lambda b: (b["service"], b["instance"])):
+        body.pop("config", None)
+        print(f"  {body.pop('service')}-{body.pop('instance')}: {json.dumps(body)}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.cluster", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    up_parser = sub.add_parser("up", help="start a local cluster and follow it to the end")
+    add_config_arguments(up_parser)
+    up_parser.add_argument("--actors", type=int, help="actor processes (cluster.actors)")
+    up_parser.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1")
+    up_parser.add_argument("--live", metavar="URL", help="also stream to a rerun viewer")
+    up_parser.add_argument("--refresh", type=float, default=2.0, help="seconds between lines")
+    for name in ("down", "status"):
+        p = sub.add_parser(name)
+        p.add_argument("--runs-dir", default="runs")
+        p.add_argument("--port", type=int, default=7447)
+    args = parser.parse_args(argv)
+    if args.command == "up":
+        _, cfg = parse_config(up_parser, argv[1:] if argv else sys.argv[2:])
+        return up(args, cfg)
+    return down(args) if args.command == "down" else status(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Ensemble service: forward-model disagreement and lambda_t."""

@@ -1,0 +1,1 @@
+"""Learner service: replay, GSAC updates, weights and progress."""

@@ -1,0 +1,6 @@
+"""`python -m services.learner --config runs/<id>/config.json`."""
+
+from services.learner.service import LearnerService
+
+if __name__ == "__main__":
+    LearnerService().run()
