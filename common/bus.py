@@ -78,6 +78,28 @@ def sender_of(payload: bytes, key: str) -> str:
     return f"?@{key}"
 
 
+class AliveSet:
+    """Names (`service-instance`) whose liveliness tokens are currently declared in a run."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys):
+        self.names: set[str] = set()
+        self._sub = session.liveliness().declare_subscriber(keys.all_alive, self._on_sample,
+                                                            history=True)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        name = "-".join(str(sample.key_expr).split("/")[-2:])
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.names.add(name)
+        else:
+            self.names.discard(name)
+
+    def has_service(self, service: str) -> bool:
+        return any(n.startswith(f"{service}-") for n in self.names)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
 class Node:
     """One service instance on the bus: liveliness token, status queryable, control, inboxes."""
 
@@ -94,7 +116,12 @@ class Node:
         self._declared.append(session.declare_queryable(keys.status(service, instance),
                                                         self._on_status))
         self._declared.append(session.declare_subscriber(keys.control, self._on_control))
-        self.token = session.liveliness().declare_token(keys.alive(service, instance))
+        self.token: Any = None
+
+    def announce(self) -> None:
+        """Declare the liveliness token: call once every subscription is in place."""
+        self.token = self.session.liveliness().declare_token(
+            self.keys.alive(self.service, self.instance))
 
     def _on_status(self, query: zenoh.Query) -> None:
         try:
@@ -127,7 +154,8 @@ class Node:
         return pub
 
     def close(self) -> None:
-        self.token.undeclare()
+        if self.token is not None:
+            self.token.undeclare()
         for entity in self._declared:
             try:
                 entity.undeclare()

@@ -110,6 +110,11 @@ class ServiceContext:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, self._on_signal)
 
+    def ready(self) -> None:
+        """Subscriptions are declared: become visible to the run (liveliness)."""
+        self.node.announce()
+        self.say(f"ready on run {self.cfg.run_id}")
+
     def status(self) -> dict[str, Any]:
         return {"config": self.cfg.to_dict(), "uptime_s": round(time.monotonic() - self.started, 1),
                 **self._status()}

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from common.acting import ActingPolicy, EnvLoop, evaluate
+from common.bus import AliveSet
 from common.pomdp import PomdpEnv
 from common.service import ServiceContext, load_policy_state
 
@@ -37,6 +38,7 @@ class ActorService:
         self.policy = ActingPolicy.fresh(cfg)
         self.weights = ctx.node.inbox(ctx.keys.weights, ctx.schemas.weights, latest_only=True)
         self.progress_in = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, latest_only=True)
+        self.alive = AliveSet(ctx.session, ctx.keys)
         index = int(ctx.instance) if ctx.instance.isdigit() else zlib.crc32(ctx.instance.encode()) % 997
         if self.role == "train":
             self.loops = [EnvLoop(PomdpEnv(cfg.env, cfg.pomdp,
@@ -48,6 +50,7 @@ class ActorService:
             self.eval_env = PomdpEnv(cfg.env, cfg.pomdp, cfg.train.seed + EVAL_SEED_OFFSET)
             self.eval_tx = ctx.node.publisher(ctx.keys.eval)
             self.evals_done = 0
+        ctx.ready()
 
     def counters(self) -> dict[str, Any]:
         return {"role": getattr(self, "role", "?"), "sent": self.sent, "episodes": self.episodes,
@@ -72,12 +75,18 @@ class ActorService:
         learner_steps = self.progress["env_step"] if self.progress else 0
         return learner_steps + self.sent - self._acked() + pending
 
+    def _missing(self) -> str | None:
+        """What the run still lacks before this actor may send (nothing sent is then lost)."""
+        if self.progress is None:
+            return f"the learner's progress on {self.ctx.keys.progress}"
+        if self.ctx.cfg.ensemble.enabled and not self.alive.has_service("ensemble"):
+            return f"an ensemble service on {self.ctx.keys.all_alive}"
+        return None
+
     def _too_far_ahead(self) -> bool:
         """Rate control: in-flight steps or the learner's unconsumed backlog exceed the lead."""
         cfg = self.ctx.cfg
         lead = cfg.cluster.actor_lead
-        if self.progress is None:
-            return self.sent >= lead
         acked = self._acked()
         consumed = cfg.sac.learning_starts + self.progress["updates"] / cfg.train.updates_per_step
         backlog = self.progress["env_step"] - consumed
@@ -105,8 +114,12 @@ class ActorService:
             self._poll()
             if self.progress and self.progress["env_step"] >= cfg.train.total_steps:
                 break
+            missing = self._missing() if self.sent == 0 else None
+            if missing:
+                notice = self._wait(missing, notice)
+                continue
             if self._too_far_ahead():
-                notice = self._wait(f"the learner's progress on {ctx.keys.progress}", notice)
+                notice = self._wait(f"the learner to catch up ({ctx.keys.progress})", notice)
                 continue
             for loop in self.loops:
                 guided = loop.guiding_turn()

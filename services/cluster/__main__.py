@@ -22,7 +22,7 @@ from typing import Any
 import zenoh
 
 from common import wire
-from common.bus import open_session
+from common.bus import AliveSet, open_session
 from common.cli import add_config_arguments, parse_config
 from common.config import RunConfig
 from common.keys import Keys
@@ -57,13 +57,11 @@ class Monitor:
         self.progress: dict[str, Any] = {}
         self.lam: dict[str, Any] = {}
         self.eval: dict[str, Any] = {}
-        self.alive: set[str] = set()
-        self.schemas = schemas
+        self.alive = AliveSet(session, keys)
         self._subs = [
             session.declare_subscriber(keys.progress, self._sink(schemas.progress, "progress")),
             session.declare_subscriber(keys.lam, self._sink(schemas.lam, "lam")),
             session.declare_subscriber(keys.eval, self._sink(schemas.eval, "eval")),
-            session.liveliness().declare_subscriber(keys.all_alive, self._on_alive, history=True),
         ]
 
     def _sink(self, schema: wire.Schema, attr: str):
@@ -74,13 +72,6 @@ class Monitor:
                 pass  # the services count and report bad payloads; the view just skips them
         return on_sample
 
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        name = "-".join(str(sample.key_expr).split("/")[-2:])
-        if sample.kind == zenoh.SampleKind.PUT:
-            self.alive.add(name)
-        else:
-            self.alive.discard(name)
-
     def line(self, cfg: RunConfig, names: list[str], elapsed: float) -> str:
         p = self.progress
         parts = [f"[{elapsed:5.0f}s] env {p.get('env_step', 0)}/{cfg.train.total_steps}",
@@ -90,7 +81,7 @@ class Monitor:
             parts.append(f"u {self.lam['u']:.2e}")
         if self.eval:
             parts.append(f"eval {self.eval['mean_return']:.1f} @{self.eval['env_step']}")
-        parts.append(" ".join(f"{n}{'+' if n in self.alive else '-'}" for n in names))
+        parts.append(" ".join(f"{n}{'+' if n in self.alive.names else '-'}" for n in names))
         return " | ".join(parts)
 
 

@@ -27,6 +27,7 @@ class EnsembleService:
         self.schedule = make_schedule(cfg.guidance, cfg.train.total_steps)
         self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions)
         self.lambda_tx = ctx.node.publisher(ctx.keys.lam)
+        ctx.ready()
 
     def counters(self) -> dict[str, Any]:
         return {"env_steps": self.env_step, "updates": getattr(getattr(self, "ensemble", None),

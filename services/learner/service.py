@@ -59,6 +59,7 @@ class LearnerService:
         self.last_eval_return: float | None = None
         self.window = (time.monotonic(), 0, 0)  # (time, env steps, updates) for the rates
         self.rates = (0.0, 0.0)
+        ctx.ready()
 
     @property
     def env_steps(self) -> int:

@@ -1,0 +1,192 @@
+"""The distributed program end to end: real router, learner, ensemble, two actors and an eval
+actor as separate processes on loopback, real highway-env, real rerun files read back."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from common.bus import client_config
+from common.keys import Keys
+from common.metrics import read_metrics
+from services.cluster.__main__ import pid_alive
+from tests.conftest import read_rrd_scalars
+
+pytestmark = pytest.mark.slow
+
+RUN = "it-cluster"
+STEPS = 1200
+PORT = 17400 + os.getpid() % 500
+
+
+def plain_array(a: np.ndarray) -> dict:
+    """The documented array encoding, written without the project's wire module."""
+    a = np.ascontiguousarray(a)
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+
+
+def outsider_batch(n=8) -> bytes:
+    rng = np.random.default_rng(0)
+    f4 = lambda *shape: rng.normal(size=shape).astype("<f4")  # noqa: E731
+    arrays = {"history": f4(n, 75), "action": np.clip(f4(n, 2), -1, 1), "reward": f4(n),
+              "terminal": np.zeros(n, "<f4"), "next_history": f4(n, 75), "state": f4(n, 25),
+              "next_state": f4(n, 25), "policy_version": np.zeros(n, "<i8"),
+              "guided_step": np.zeros(n, "|u1")}
+    return msgpack.packb({"schema": "bagsac.transitions", "version": 1, "sender": "outsider",
+                          "seq": 0, "arrays": {k: plain_array(v) for k, v in arrays.items()}})
+
+
+def wait_for(predicate, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        result = predicate()
+        if result:
+            return result
+        time.sleep(0.25)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    runs = tmp_path_factory.mktemp("runs")
+    argv = [sys.executable, "-m", "services.cluster", "up", "--method", "bagsac",
+            "--level", "moderate", "--steps", str(STEPS), "--run-id", RUN, "--runs-dir", str(runs),
+            "--port", str(PORT), "--refresh", "1",
+            "--set", "guidance.warmup_steps=300", "--set", "train.eval_every=600",
+            "--set", "train.eval_episodes=1", "--set", "sac.hidden_size=64",
+            "--set", "env.highway_config={\"duration\": 6}"]
+    launcher = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    session = wait_for(lambda: _try_open(), 60, "the router")
+    keys = Keys(RUN)
+    expected = {"learner-0", "ensemble-0", "actor-0", "actor-1", "actor-eval"}
+
+    def alive():
+        names = {"-".join(str(r.ok.key_expr).split("/")[-2:])
+                 for r in session.liveliness().get(keys.all_alive, timeout=1.0) if r.ok}
+        return expected <= names
+    wait_for(alive, 90, "all services' liveliness tokens")
+
+    # Bad payloads on every key the services read, plus one valid outside batch.
+    bad = {keys.transitions("evil"): b"\x00not msgpack",
+           keys.transitions("evil-shape"): msgpack.packb({"schema": "bagsac.transitions",
+                                                          "version": 1, "sender": "evil-shape"}),
+           keys.lam: msgpack.packb({"schema": "bagsac.lambda", "version": 1, "sender": "evil-lam",
+                                    "env_step": 1, "lambda": float("nan"), "u": 1.0, "u_lo": None,
+                                    "u_hi": None, "calibrated": True}),
+           keys.weights: msgpack.packb({"schema": "bagsac.weights", "version": 1,
+                                        "sender": "evil-w", "policy_version": 10**9,
+                                        "env_step": 0, "arrays": {}}),
+           keys.progress: msgpack.packb({"schema": "bagsac.progress", "version": 7}),
+           keys.control: b"stop!"}
+    for key, payload in bad.items():
+        session.put(key, payload)
+    session.put(keys.transitions("outsider"), outsider_batch())
+
+    conflicting = subprocess.run(
+        [sys.executable, "-m", "services.learner", "--config", str(runs / RUN / "config.json"),
+         "--instance", "9", "--connect", f"tcp/127.0.0.1:{PORT}",
+         "--set", "pomdp.history_length=2"], capture_output=True, text=True, timeout=120)
+
+    def statuses():
+        replies = [json.loads(r.ok.payload.to_bytes())
+                   for r in session.get(keys.all_status, timeout=2.0) if r.ok]
+        return {f"{b['service']}-{b['instance']}": b for b in replies}
+    status = statuses()
+    out, _ = launcher.communicate(timeout=600)
+    session.close()
+    return {"runs": runs, "run_dir": runs / RUN, "launcher": launcher, "output": out,
+            "status": status, "conflicting": conflicting}
+
+
+def _try_open():
+    try:
+        return zenoh.open(client_config([f"tcp/127.0.0.1:{PORT}"]))
+    except zenoh.ZError:
+        return None
+
+
+def test_the_run_completes_and_reports(cluster):
+    assert cluster["launcher"].returncode == 0, cluster["output"][-3000:]
+    summary = json.loads((cluster["run_dir"] / "summary.json").read_text())
+    assert summary["env_steps"] == STEPS
+    assert summary["updates"] == STEPS - 256 + 1  # updates_per_step 1 after learning_starts
+    assert "recording: rerun" in cluster["output"]
+
+
+def test_transitions_reached_the_replay_from_both_actors_and_the_outsider(cluster):
+    inserted = cluster["status"]["learner-0"]["inserted"]
+    assert inserted.get("actor-0", 0) > 0 and inserted.get("actor-1", 0) > 0
+    assert inserted.get("outsider") == 8  # a batch written with plain msgpack + numpy
+
+
+def test_lambda_was_published_and_used(cluster):
+    steps = list(read_metrics(cluster["run_dir"] / "metrics.jsonl", "step"))
+    assert cluster["status"]["learner-0"]["lambda_messages"] > 0
+    used = {round(r["lambda"], 6) for r in steps}
+    _, published = read_rrd_scalars(cluster["run_dir"] / "ensemble-0.rrd")["/guidance/lambda"]
+    assert used <= {round(v, 6) for v in published}  # every lambda used came from the ensemble
+    assert min(used) < 0.5  # and it moved off lambda_max after the warmup
+    assert any(r.get("u_lo") is not None for r in steps)
+
+
+def test_actors_adopted_newer_weights(cluster):
+    episodes = list(read_metrics(cluster["run_dir"] / "metrics.jsonl", "episode"))
+    versions = [e["policy_version"] for e in episodes]
+    assert episodes and max(versions) > 0 and versions[-1] >= versions[0]
+    evals = list(read_metrics(cluster["run_dir"] / "metrics.jsonl", "eval"))
+    assert [e["env_step"] for e in evals] == [600, 1200]
+    assert evals[-1]["policy_version"] > 0
+
+
+def test_rrd_files_hold_lambda_disagreement_and_returns(cluster):
+    run_dir = cluster["run_dir"]
+    files = sorted(p.name for p in run_dir.glob("*.rrd"))
+    assert files == ["actor-0.rrd", "actor-1.rrd", "actor-eval.rrd", "ensemble-0.rrd", "learner-0.rrd"]
+    ensemble = read_rrd_scalars(run_dir / "ensemble-0.rrd")
+    lam_steps, lam = ensemble["/guidance/lambda"]
+    assert lam_steps.tolist() == list(range(STEPS))
+    assert np.all(lam[:300] == 0.5) and lam[300:].min() < 0.5
+    assert "/disagreement/log10_u" in ensemble and "/disagreement/log10_u_hi" in ensemble
+    assert "/returns/episode/actor-0" in read_rrd_scalars(run_dir / "actor-0.rrd")
+    assert "/returns/eval" in read_rrd_scalars(run_dir / "actor-eval.rrd")
+    learner = read_rrd_scalars(run_dir / "learner-0.rrd")
+    assert "/loss/critic_loss" in learner and "/throughput/policy_lag" in learner
+    from rerun.chunk import RrdReader
+    ids = {RrdReader(str(p)).recordings()[0].recording_id for p in run_dir.glob("*.rrd")}
+    assert ids == {RUN}  # one recording across all processes
+
+
+def test_bad_payloads_were_dropped_and_counted(cluster):
+    status = cluster["status"]
+    learner_drops = status["learner-0"]["dropped"]
+    assert learner_drops.get("?@bagsac/it-cluster/transitions/evil") == 1
+    assert learner_drops.get("evil-shape") == 1 and learner_drops.get("evil-lam") == 1
+    assert status["ensemble-0"]["dropped"].get("evil-shape") == 1
+    for actor in ("actor-0", "actor-1"):
+        assert status[actor]["dropped"].get("evil-w") == 1
+        assert status[actor]["dropped"].get("?@bagsac/it-cluster/progress") == 1
+    assert status["actor-0"]["policy_version"] < 10**9  # the bogus version was not adopted
+    logs = (cluster["run_dir"] / "logs" / "learner-0.log").read_text()
+    assert logs.count("dropped a payload from evil-shape") == 1
+
+
+def test_a_service_with_another_config_refuses_to_join(cluster):
+    proc = cluster["conflicting"]
+    assert proc.returncode == 2
+    assert "pomdp.history_length: 2 here, 3 in" in proc.stderr
+
+
+def test_nothing_is_left_running(cluster):
+    pids = json.loads((cluster["run_dir"] / "pids.json").read_text())
+    assert set(pids) == {"router", "learner-0", "ensemble-0", "actor-0", "actor-1", "actor-eval"}
+    assert not [name for name, pid in pids.items() if pid_alive(pid)]
+    for name in pids:
+        if name != "router":
+            assert "stopped (" in (cluster["run_dir"] / "logs" / f"{name}.log").read_text()
