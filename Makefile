@@ -5,13 +5,16 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
 METHOD ?= bagsac
-LEVEL ?= mild
+LEVEL ?= moderate
 ENV ?= highway-fast-v0
 SEED ?= 42
-STEPS ?= 3000
+STEPS ?= 6000
+ACTORS ?= 2
 ARGS ?=
+RUN ?= $(shell cat runs/.current 2>/dev/null)
+RUN_FLAGS = --method $(METHOD) --level $(LEVEL) --env $(ENV) --seed $(SEED) --steps $(STEPS)
 
-.PHONY: install test train clean
+.PHONY: install test up down status view train bench clean
 
 # Idempotent and silent once installed; reinstalls when pyproject.toml changes.
 install: $(STAMP)
@@ -28,10 +31,29 @@ $(STAMP): pyproject.toml
 test: install
 	$(PY) -m pytest -q
 
-# One serial run of Algorithm 1, e.g. `make train METHOD=sac LEVEL=severe STEPS=50000`.
+# The local cluster: router + learner + ensemble + ACTORS actors + eval actor, followed to the
+# end of the run, e.g. `make up ACTORS=3 METHOD=gsac LEVEL=severe STEPS=50000`.
+up: install
+	$(PY) -m services.cluster up $(RUN_FLAGS) --actors $(ACTORS) $(ARGS)
+
+down:
+	$(PY) -m services.cluster down
+
+status:
+	$(PY) -m services.cluster status
+
+# Open the current (or RUN=<id>) run's recording: all its .rrd files as one recording.
+view:
+	@test -n "$(RUN)" || { echo "no run: make up first, or make view RUN=<run id>"; exit 1; }
+	$(VENV)/bin/rerun runs/$(RUN)/*.rrd
+
+# One serial run of Algorithm 1 in one process, e.g. `make train METHOD=sac LEVEL=severe`.
 train: install
-	$(PY) -m services.serial --method $(METHOD) --level $(LEVEL) --env $(ENV) --seed $(SEED) \
-		--steps $(STEPS) $(ARGS)
+	$(PY) -m services.serial $(RUN_FLAGS) $(ARGS)
+
+# Serial vs cluster (1 and 2 actors) throughput, side by side in one run.
+bench: install
+	$(PY) -m bench.throughput $(ARGS)
 
 clean:
-	rm -rf runs .pytest_cache
+	rm -rf runs bench-results .pytest_cache

@@ -135,6 +135,7 @@ class ClusterConfig:
     weights_every: int = 20  # P: the learner publishes weights every P updates
     progress_every_s: float = 0.25
     actor_lead: int = 256  # env steps an actor may run ahead of what the learner consumed
+    actor_niceness: int = 10  # os.nice() of train actors: the learner is the critical path
 
 
 @dataclass
@@ -403,5 +404,6 @@ def validate(cfg: RunConfig) -> None:
     for name in ("actors", "envs_per_actor", "publish_every", "weights_every", "actor_lead"):
         _require(getattr(cl, name) >= 1, f"cluster.{name}", f"must be >= 1, got {getattr(cl, name)!r}")
     _positive(cl.progress_every_s, "cluster.progress_every_s")
+    _require(0 <= cl.actor_niceness <= 19, "cluster.actor_niceness", "must be in [0, 19]")
     _require(all(c.isalnum() or c in "-_." for c in cfg.run_id), "run_id",
              f"may hold only letters, digits, '-', '_' and '.', got {cfg.run_id!r}")

@@ -8,6 +8,7 @@ and pauses while it is more than `cluster.actor_lead` steps ahead of the learner
 
 from __future__ import annotations
 
+import os
 import time
 import zlib
 from dataclasses import asdict
@@ -108,6 +109,7 @@ class ActorService:
 
     def _run_train(self) -> None:
         ctx, cfg = self.ctx, self.ctx.cfg
+        os.nice(cfg.cluster.actor_niceness)
         pending: list[dict[str, Any]] = []
         notice = time.monotonic()
         while not ctx.node.stop.is_set() and not self._learner_done():

@@ -59,6 +59,9 @@ class LearnerService:
         self.last_eval_return: float | None = None
         self.window = (time.monotonic(), 0, 0)  # (time, env steps, updates) for the rates
         self.rates = (0.0, 0.0)
+        self.first_insert: float | None = None  # throughput counts from the first data ...
+        self.finished_at: float | None = None  # ... to the last update
+        self.idle_s = 0.0  # time spent waiting for data: > 0 means the actors are the bottleneck
         ctx.ready()
 
     @property
@@ -69,7 +72,8 @@ class LearnerService:
         return {"env_steps": self.env_steps, "updates": self.learner.updates if hasattr(self, "learner") else 0,
                 "inserted": dict(self.inserted), "surplus_dropped": self.surplus,
                 "lambda": self.lam, "lambda_messages": self.lambda_messages,
-                "policy_lag": self.lag_sum / max(self.lag_count, 1)}
+                "policy_lag": self.lag_sum / max(self.lag_count, 1),
+                "idle_s": round(getattr(self, "idle_s", 0.0), 1)}
 
     def target_updates(self) -> int:
         cfg = self.ctx.cfg
@@ -90,6 +94,8 @@ class LearnerService:
                 self.surplus += n - room
                 n = room
             self.replay.add_batch(batch)
+            if self.first_insert is None:
+                self.first_insert = time.monotonic()
             self.inserted[msg.sender] += n
             lag = self.learner.updates - batch["policy_version"]
             self.lag_sum += float(lag.sum())
@@ -174,36 +180,36 @@ class LearnerService:
         ctx, cfg = self.ctx, self.ctx.cfg
         start = time.monotonic()
         last_progress = last_notice = 0.0
-        finished_at: float | None = None
         try:
             while not ctx.node.stop.is_set():
                 self._ingest()
                 busy = self._update()
                 now = time.monotonic()
                 if now - last_progress >= cfg.cluster.progress_every_s:
-                    self._publish_progress(done=finished_at is not None)
+                    self._publish_progress(done=self.finished_at is not None)
                     last_progress = now
                     if now - last_notice >= WAIT_NOTICE_S:
-                        self._status_line(now - start, finished_at)
+                        self._status_line()
                         last_notice = now
-                if finished_at is None and self._finished_training():
-                    finished_at = now
+                if self.finished_at is None and self._finished_training():
+                    self.finished_at = now
                     self._publish_weights()
                     self._publish_progress(done=True)
                     ctx.say(f"training done: {self.env_steps} env steps, {self.learner.updates} "
                             f"updates; waiting for the eval at env step {self._final_eval_step()}")
-                if finished_at is not None and (
+                if self.finished_at is not None and (
                         self.last_eval_step >= self._final_eval_step()
-                        or now - finished_at > FINAL_EVAL_TIMEOUT_S):
+                        or now - self.finished_at > FINAL_EVAL_TIMEOUT_S):
                     self._finish(now - start)
                     break
                 if not busy:
                     time.sleep(0.002)
+                    self.idle_s += 0.002
         finally:
             self.metrics.close()
             ctx.close()
 
-    def _status_line(self, elapsed: float, finished_at: float | None) -> None:
+    def _status_line(self) -> None:
         cfg = self.ctx.cfg
         waiting = ""
         if not self.inserted:
@@ -216,12 +222,15 @@ class LearnerService:
 
     def _finish(self, elapsed: float) -> None:
         ctx = self.ctx
+        training = max((self.finished_at or time.monotonic()) - (self.first_insert or 0.0), 1e-9)
         summary = {"run_id": ctx.cfg.run_id, "method": ctx.cfg.method, "env_steps": self.env_steps,
                    "updates": self.learner.updates, "wall_seconds": elapsed,
-                   "env_steps_per_s": self.env_steps / elapsed,
-                   "updates_per_s": self.learner.updates / elapsed,
+                   "train_seconds": training,
+                   "env_steps_per_s": self.env_steps / training,
+                   "updates_per_s": self.learner.updates / training,
                    "last_eval_return": self.last_eval_return,
                    "policy_lag": self.lag_sum / max(self.lag_count, 1),
+                   "learner_idle_fraction": self.idle_s / training,
                    "dropped_payloads": dict(ctx.node.drops.counts),
                    "surplus_transitions": self.surplus, "run_dir": str(ctx.run_dir)}
         self.metrics.write("summary", self.env_steps, **summary)
