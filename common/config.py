@@ -284,16 +284,14 @@ def set_field(cfg: RunConfig, dotted: str, value: Any) -> None:
             raise ConfigError(f"{dotted}: {'.'.join(parts[:i + 1])} is not a section")
 
 
-def update_from_dict(cfg: RunConfig, values: dict[str, Any], prefix: str = "") -> RunConfig:
+def update_from_dict(cfg: RunConfig, values: dict[str, Any]) -> RunConfig:
     """Apply a nested mapping (e.g. a saved config.json) onto `cfg`; unknown keys are errors."""
     for key, value in values.items():
-        dotted = f"{prefix}{key}"
-        sub = getattr(cfg, key, None) if not prefix else None
-        if isinstance(value, dict) and dataclasses.is_dataclass(sub):
+        if isinstance(value, dict) and dataclasses.is_dataclass(getattr(cfg, key, None)):
             for inner_key, inner_value in value.items():
-                set_field(cfg, f"{dotted}.{inner_key}", inner_value)
+                set_field(cfg, f"{key}.{inner_key}", inner_value)
         else:
-            set_field(cfg, dotted, value)
+            set_field(cfg, key, value)
     return cfg
 
 

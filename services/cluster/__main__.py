@@ -22,9 +22,9 @@ from typing import Any
 import zenoh
 
 from common import wire
-from common.bus import AliveSet, open_session
+from common.bus import AliveSet, client_config, open_session
 from common.cli import add_config_arguments, parse_config
-from common.config import RunConfig
+from common.config import RunConfig, from_dict
 from common.keys import Keys
 
 CURRENT = ".current"  # runs/.current holds the id of the newest cluster run
@@ -175,10 +175,10 @@ def wait_all(procs: Any, timeout: float) -> None:
 
 
 def current_run(runs_dir: Path) -> tuple[RunConfig, dict[str, int]] | None:
-    from common.config import from_dict
-
+    """The config and process ids of the newest cluster run, or None (and say so)."""
     marker = runs_dir / CURRENT
     if not marker.exists():
+        print("no cluster run found")
         return None
     run_dir = runs_dir / marker.read_text().strip()
     cfg = from_dict(json.loads((run_dir / "config.json").read_text()))
@@ -200,7 +200,6 @@ def pid_alive(pid: int) -> bool:
 def down(args: argparse.Namespace) -> int:
     found = current_run(Path(args.runs_dir))
     if found is None:
-        print("no cluster run found")
         return 0
     cfg, pids = found
     live = {n: pid for n, pid in pids.items() if pid_alive(pid)}
@@ -228,15 +227,12 @@ def down(args: argparse.Namespace) -> int:
 
 
 def _client(port: int) -> zenoh.Config:
-    from common.bus import client_config
-
     return client_config([f"tcp/127.0.0.1:{port}"])
 
 
 def status(args: argparse.Namespace) -> int:
     found = current_run(Path(args.runs_dir))
     if found is None:
-        print("no cluster run found")
         return 0
     cfg, _ = found
     try:
