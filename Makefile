@@ -14,7 +14,10 @@ ARGS ?=
 RUN ?= $(shell cat runs/.current 2>/dev/null)
 RUN_FLAGS = --method $(METHOD) --level $(LEVEL) --env $(ENV) --seed $(SEED) --steps $(STEPS)
 
-.PHONY: install test up down status view train bench clean
+GRID ?= smoke
+JOBS ?= 1
+
+.PHONY: install test up down status view train experiment report bench clean
 
 # Idempotent and silent once installed; reinstalls when pyproject.toml changes.
 install: $(STAMP)
@@ -50,6 +53,15 @@ view:
 # One serial run of Algorithm 1 in one process, e.g. `make train METHOD=sac LEVEL=severe`.
 train: install
 	$(PY) -m services.serial $(RUN_FLAGS) $(ARGS)
+
+# A named grid of runs (experiments/grids.py), skipping finished runs, e.g.
+# `make experiment GRID=main JOBS=2`; `ARGS="--mode cluster"` runs each on the cluster.
+experiment: install
+	$(PY) -m experiments.sweep $(GRID) --jobs $(JOBS) $(ARGS)
+
+# The paper's tables (Markdown + CSV) and plots (PNG) from everything under runs/.
+report: install
+	$(PY) -m experiments.report $(ARGS)
 
 # Serial vs cluster (1 and 2 actors) throughput, side by side in one run.
 bench: install

@@ -13,8 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from common.config import POMDP_LEVELS, PRESETS, ConfigError, RunConfig, preset, set_field, \
-    update_from_dict
+from common.config import POMDP_LEVELS, PRESETS, ConfigError, RunConfig, env_short, preset, \
+    set_field, update_from_dict
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,8 +56,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
             raise ConfigError(f"--set: expected FIELD=VALUE, got {item!r}")
         set_field(cfg, key.strip(), value.strip())
     if not cfg.run_id:
-        env_short = cfg.env.env_id.replace("highway-", "").replace("-v0", "") or "highway"
-        cfg.run_id = (f"{cfg.method}-{cfg.pomdp.level}-{env_short}-s{cfg.train.seed}-"
+        cfg.run_id = (f"{cfg.method}-{cfg.pomdp.level}-{env_short(cfg.env.env_id)}-s{cfg.train.seed}-"
                       f"{time.strftime('%Y%m%d-%H%M%S')}")
     return cfg.validate()
 

@@ -226,6 +226,11 @@ def preset(method: str, level: str = "mild", env_id: str = "highway-fast-v0", se
     return cfg
 
 
+def env_short(env_id: str) -> str:
+    """A short name for run ids: highway-v0 -> highway, highway-fast-v0 -> fast."""
+    return "highway" if env_id == "highway-v0" else env_id.removeprefix("highway-").removesuffix("-v0")
+
+
 def _coerce(path: str, value: Any, hint: Any) -> Any:
     """Convert `value` (possibly a CLI string) to the field type `hint`, or raise naming `path`."""
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
@@ -381,8 +386,6 @@ def validate(cfg: RunConfig) -> None:
              "must satisfy 0 <= low_percentile < high_percentile <= 100")
     if gd.mode in ("adaptive", "threshold"):
         _require(ens.enabled, "ensemble.enabled", f"must be true for guidance.mode={gd.mode}")
-        _require(ens.num_members >= 2, "ensemble.num_members",
-                 f"must be >= 2 for guidance.mode={gd.mode} (one member has no disagreement)")
     if not sac.guided:
         _require(gd.mode == "none", "guidance.mode", "must be 'none' when sac.guided is false")
         _require(not ens.enabled or ens.target == "obs", "ensemble.target",

@@ -1,0 +1,122 @@
+"""Named experiment grids: the paper's protocol (Sec. 4) as lists of run specs.
+
+A run spec is a method preset at a level and seed plus config overrides. Its run id is derived
+from what it is, not from the grid it came from, so grids that share a run (the N=5 ablation
+and the main bagsac/moderate cell) share one run directory and one run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from common.config import RunConfig, env_short, preset, set_field
+
+PAPER_SEEDS = (42, 123, 7)
+PAPER_LEVELS = ("mild", "moderate", "severe")
+PAPER_METHODS = ("sac", "fixed", "gsac", "bagsac", "linear")
+ALL_METHODS = PAPER_METHODS + ("threshold", "bagsac-state")
+PAPER_STEPS = 50_000
+PAPER_ENV = "highway-v0"
+
+# Short names of overridden fields in run ids.
+OVERRIDE_TAGS = {
+    "ensemble.num_members": "N", "pomdp.history_length": "K", "guidance.warmup_steps": "W",
+    "guidance.lambda_max": "lmax", "pomdp.occlusion_mode": "occ", "pomdp.mean_burst_length": "L",
+    "train.eval_every": "ev", "train.eval_episodes": "ep",
+}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a grid; `overrides` are dotted config fields."""
+
+    method: str
+    level: str
+    seed: int
+    env_id: str = PAPER_ENV
+    steps: int = PAPER_STEPS
+    overrides: tuple[tuple[str, Any], ...] = field(default_factory=tuple)
+
+    @property
+    def run_id(self) -> str:
+        tags = "".join(f"-{OVERRIDE_TAGS.get(k, k.split('.')[-1])}{v}" for k, v in self.overrides)
+        steps = f"{self.steps // 1000}k" if self.steps % 1000 == 0 else str(self.steps)
+        return f"{self.method}-{self.level}-{env_short(self.env_id)}-s{self.seed}-{steps}{tags}"
+
+    def config(self, runs_dir: str) -> RunConfig:
+        cfg = preset(self.method, self.level, self.env_id, self.seed, self.steps)
+        for dotted, value in self.overrides:
+            set_field(cfg, dotted, value)
+        cfg.run_id, cfg.runs_dir = self.run_id, runs_dir
+        return cfg.validate()
+
+    def cli_args(self) -> list[str]:
+        """Flags that rebuild this run's config with the shared CLI."""
+        args = ["--method", self.method, "--level", self.level, "--env", self.env_id,
+                "--seed", str(self.seed), "--steps", str(self.steps), "--run-id", self.run_id]
+        for dotted, value in self.overrides:
+            args += ["--set", f"{dotted}={value}"]
+        return args
+
+
+def _non_default(method: str, overrides) -> tuple[tuple[str, Any], ...]:
+    """Drop overrides that restate the preset's value, so equal runs get equal ids."""
+    base = preset(method)
+    kept = []
+    for dotted, value in overrides:
+        section, name = dotted.split(".")
+        if getattr(getattr(base, section), name) != value:
+            kept.append((dotted, value))
+    return tuple(kept)
+
+
+def cross(methods, levels, seeds, overrides=((),), **kw) -> list[RunSpec]:
+    """Every combination of methods x levels x seeds x override sets."""
+    return [RunSpec(m, lv, s, overrides=_non_default(m, o), **kw)
+            for m in methods for lv in levels for s in seeds for o in overrides]
+
+
+def _grids() -> dict[str, list[RunSpec]]:
+    moderate, severe = ("moderate",), ("severe",)
+    grids = {
+        # Table "main results" and the multi-seed table: every method, level and seed.
+        "main": cross(ALL_METHODS, PAPER_LEVELS, PAPER_SEEDS),
+        "multiseed": cross(ALL_METHODS, severe, PAPER_SEEDS),
+        "ablation-mode": cross(("sac", "gsac", "threshold", "bagsac"), moderate, (42,)),
+        "ablation-ensemble": cross(("bagsac",), moderate, (42,),
+                                   [[("ensemble.num_members", n)] for n in (1, 3, 5, 7)]),
+        "ablation-history": cross(("bagsac",), moderate, (42,),
+                                  [[("pomdp.history_length", k)] for k in (1, 2, 3, 5)]),
+        "ablation-warmup": cross(("bagsac",), severe, (42,),
+                                 [[("guidance.warmup_steps", w)] for w in (800, 2000, 3000, 5000)]),
+        "ablation-lambda-max": cross(("bagsac",), moderate, (42,),
+                                     [[("guidance.lambda_max", v)] for v in (0.1, 0.25, 0.5, 1.0)]),
+        "ablation-occlusion": cross(("bagsac", "bagsac-state", "linear"), severe, (42,),
+                                    [[], [("pomdp.occlusion_mode", "markov"),
+                                          ("pomdp.mean_burst_length", 5.0)]]),
+        # obs vs state ensemble target, every level (the paper's proposed fix)
+        "target": cross(("bagsac", "bagsac-state"), PAPER_LEVELS, PAPER_SEEDS),
+        # Small enough for this machine, in minutes: the fast env, short runs, 2 eval episodes.
+        "smoke": cross(("sac", "bagsac", "bagsac-state"), ("mild",), (42,),
+                       [[("train.eval_every", 500), ("train.eval_episodes", 2)]],
+                       env_id="highway-fast-v0", steps=1_500),
+        # What this repo's README table was made from (highway-fast-v0, 6K steps, seed 42).
+        "quick": cross(PAPER_METHODS + ("bagsac-state",), PAPER_LEVELS, (42,),
+                       env_id="highway-fast-v0", steps=6_000),
+        "target-severe-10k": cross(("bagsac", "bagsac-state"), severe, (42,),
+                                   env_id="highway-fast-v0", steps=10_000),
+    }
+    grids["ablations"] = [s for name, g in grids.items() if name.startswith("ablation-") for s in g]
+    grids["paper"] = list(dict.fromkeys(grids["main"] + grids["ablations"]))
+    return grids
+
+
+GRIDS = _grids()
+
+
+def grid(name: str) -> list[RunSpec]:
+    """A named grid, duplicates removed, in order."""
+    if name not in GRIDS:
+        raise KeyError(f"unknown grid {name!r}; choose one of {', '.join(GRIDS)}")
+    return list(dict.fromkeys(GRIDS[name]))

@@ -1,0 +1,172 @@
+"""`python -m experiments.sweep GRID [--jobs N] [--mode serial|cluster]`: run a named grid.
+
+Runs already complete (a `summary.json` beside a config equal to the spec's) are skipped, so
+an interrupted grid resumes where it stopped; an incomplete run directory is started again
+from scratch. Up to `--jobs` runs go at once (serial mode; the cluster uses every core by
+itself, so cluster mode runs one at a time). Overall progress and an ETA are printed every
+`--refresh` seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from common.config import config_differences
+from experiments.grids import GRIDS, RunSpec, grid
+
+CLUSTER_BASE_PORT = 7800
+
+
+def is_complete(spec: RunSpec, runs_dir: Path) -> bool:
+    run_dir = runs_dir / spec.run_id
+    try:
+        saved = json.loads((run_dir / "config.json").read_text())
+    except (OSError, ValueError):
+        return False
+    expected = spec.config(str(runs_dir)).to_dict()
+    # Fields added to the config after a run was made are not held against it.
+    differing = [d for d in config_differences(expected, saved) if _has(saved, d)]
+    return (run_dir / "summary.json").exists() and not differing
+
+
+def _has(values: dict, dotted: str) -> bool:
+    for part in dotted.split("."):
+        if not isinstance(values, dict) or part not in values:
+            return False
+        values = values[part]
+    return True
+
+
+def command(spec: RunSpec, mode: str, runs_dir: Path, slot: int, actors: int) -> list[str]:
+    if mode == "serial":
+        return [sys.executable, "-m", "services.serial", *spec.cli_args(), "--runs-dir",
+                str(runs_dir), "--set", "train.progress_every=1000"]
+    return [sys.executable, "-m", "services.cluster", "up", *spec.cli_args(), "--runs-dir",
+            str(runs_dir), "--actors", str(actors), "--port", str(CLUSTER_BASE_PORT + slot),
+            "--refresh", "30"]
+
+
+def last_env_step(run_dir: Path) -> int:
+    """The newest env step in a running run's metrics file (0 before the first record)."""
+    path = run_dir / "metrics.jsonl"
+    try:
+        with path.open("rb") as f:
+            f.seek(max(path.stat().st_size - 4096, 0))
+            lines = f.read().splitlines()
+    except OSError:
+        return 0
+    for line in reversed(lines):
+        try:
+            return int(json.loads(line)["env_step"])
+        except (ValueError, KeyError):
+            continue
+    return 0
+
+
+@dataclass
+class Running:
+    spec: RunSpec
+    proc: subprocess.Popen
+    slot: int
+    started: float
+
+
+def fmt_duration(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else \
+        f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+def sweep(name: str, specs: list[RunSpec], runs_dir: Path, jobs: int, mode: str, actors: int,
+          refresh: float) -> int:
+    todo = [s for s in specs if not is_complete(s, runs_dir)]
+    total_steps = sum(s.steps for s in todo)
+    print(f"grid {name}: {len(specs)} runs, {len(specs) - len(todo)} already complete, "
+          f"{len(todo)} to run ({total_steps} env steps), {jobs} at a time, {mode} mode", flush=True)
+    running: list[Running] = []
+    failed: list[str] = []
+    done_steps = 0
+    start = last_print = time.monotonic()
+    queue = list(todo)
+    try:
+        while queue or running:
+            free = sorted(set(range(jobs)) - {r.slot for r in running})
+            while queue and free:
+                spec, slot = queue.pop(0), free.pop(0)
+                run_dir = runs_dir / spec.run_id
+                shutil.rmtree(run_dir, ignore_errors=True)  # an interrupted run starts over
+                run_dir.mkdir(parents=True)
+                log = (run_dir / "sweep.log").open("w")
+                proc = subprocess.Popen(command(spec, mode, runs_dir, slot, actors), stdout=log,
+                                        stderr=subprocess.STDOUT,
+                                        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                running.append(Running(spec, proc, slot, time.monotonic()))
+                print(f"  start {spec.run_id}", flush=True)
+            for r in list(running):
+                if r.proc.poll() is None:
+                    continue
+                running.remove(r)
+                done_steps += r.spec.steps
+                ok = r.proc.returncode == 0 and is_complete(r.spec, runs_dir)
+                if not ok:
+                    failed.append(r.spec.run_id)
+                status = "done " if ok else f"FAILED (code {r.proc.returncode}; see {runs_dir / r.spec.run_id / 'sweep.log'})"
+                print(f"  {status} {r.spec.run_id} in {fmt_duration(time.monotonic() - r.started)}",
+                      flush=True)
+            now = time.monotonic()
+            if now - last_print >= refresh and running:
+                last_print = now
+                in_flight = {r.spec.run_id: last_env_step(runs_dir / r.spec.run_id) for r in running}
+                progressed = done_steps + sum(in_flight.values())
+                rate = progressed / max(now - start, 1e-9)
+                eta = (total_steps - progressed) / rate if rate > 0 else float("inf")
+                finished = len(todo) - len(queue) - len(running)
+                print(f"[{fmt_duration(now - start)}] {finished}/{len(todo)} done, "
+                      f"{progressed}/{total_steps} env steps ({rate:.0f}/s), ETA "
+                      f"{fmt_duration(eta) if eta != float('inf') else '?'} | "
+                      + ", ".join(f"{k} @{v}" for k, v in in_flight.items()), flush=True)
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        print("interrupted: stopping the running runs (they restart on the next sweep)", flush=True)
+        for r in running:
+            r.proc.terminate()
+        for r in running:
+            r.proc.wait()
+        return 130
+    print(f"grid {name}: finished in {fmt_duration(time.monotonic() - start)}"
+          + (f"; failed: {', '.join(failed)}" if failed else ""), flush=True)
+    return 1 if failed else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__)
+    parser.add_argument("grid", choices=list(GRIDS))
+    parser.add_argument("--jobs", type=int, default=1, help="serial runs at once (<= cores)")
+    parser.add_argument("--mode", choices=["serial", "cluster"], default="serial")
+    parser.add_argument("--actors", type=int, default=2, help="actors per run in cluster mode")
+    parser.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    parser.add_argument("--refresh", type=float, default=30.0, help="seconds between progress lines")
+    parser.add_argument("--list", action="store_true", help="print the grid's run ids and exit")
+    args = parser.parse_args(argv)
+    specs = grid(args.grid)
+    if args.list:
+        for spec in specs:
+            mark = "done" if is_complete(spec, args.runs_dir) else "todo"
+            print(f"{mark}  {spec.run_id}")
+        return 0
+    if args.jobs < 1:
+        parser.error("--jobs must be >= 1")
+    jobs = 1 if args.mode == "cluster" else args.jobs
+    return sweep(args.grid, specs, args.runs_dir, jobs, args.mode, args.actors, args.refresh)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,114 @@
+"""Grids, the report's arithmetic on synthetic run files, and a real interrupted sweep."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.config import preset
+from experiments.grids import GRIDS, grid
+from experiments.report import load_runs, report
+
+
+def test_grids_hold_the_paper_protocol():
+    main = grid("main")
+    assert len(main) == 7 * 3 * 3 and len({s.run_id for s in main}) == len(main)
+    assert {s.seed for s in main} == {42, 123, 7} and {s.steps for s in main} == {50_000}
+    assert {s.env_id for s in main} == {"highway-v0"}
+    cfg = main[0].config("runs")
+    assert (cfg.train.eval_every, cfg.train.eval_episodes) == (1500, 5)
+    for name in GRIDS:
+        for spec in grid(name):
+            spec.config("runs")  # every spec validates
+    warmup = [s.run_id for s in grid("ablation-warmup")]
+    assert warmup[0] == "bagsac-severe-highway-s42-50k"  # W=800 is the default run, shared
+    assert set(grid("ablation-ensemble")) & set(grid("main"))  # the N=5 cell is a main run
+    assert {dict(s.overrides).get("ensemble.num_members", 5) for s in grid("ablation-ensemble")} \
+        == {1, 3, 5, 7}
+    assert {dict(s.overrides).get("guidance.lambda_max", 0.5)
+            for s in grid("ablation-lambda-max")} == {0.1, 0.25, 0.5, 1.0}
+    markov = [s for s in grid("ablation-occlusion") if s.overrides]
+    assert markov and all(dict(s.overrides)["pomdp.occlusion_mode"] == "markov" for s in markov)
+
+
+def write_run(root: Path, method: str, level: str, seed: int, returns, collisions=None,
+              lambdas=None, steps=15_000):
+    cfg = preset(method, level, "highway-v0", seed, steps)
+    cfg.run_id = f"{method}-{level}-s{seed}"
+    run_dir = root / cfg.run_id
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.json").write_text(json.dumps(cfg.to_dict()))
+    (run_dir / "serial.rrd").write_bytes(b"")
+    lines = []
+    for i, lam in enumerate(lambdas or []):
+        lines.append({"kind": "step", "env_step": i, "wall": 0, "lambda": lam, "u": 0.1})
+    for i, ret in enumerate(returns):
+        lines.append({"kind": "eval", "env_step": 1500 * (i + 1), "wall": 0, "mean_return": ret,
+                      "collision_rate": (collisions or [0.0] * len(returns))[i],
+                      "mean_speed": 25.0, "mean_abs_jerk": 1.0, "returns": [ret] * 5})
+    (run_dir / "metrics.jsonl").write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+
+
+def test_report_tables_match_hand_computed_values(tmp_path):
+    # last-5 of each seed: 100, 120, 80 -> mean 100, population std 16.33, CV 16.3 %, min 80
+    write_run(tmp_path, "fixed", "severe", 42, [0, 0, 100, 100, 100, 100, 100])
+    write_run(tmp_path, "fixed", "severe", 123, [120] * 5, collisions=[0.2] * 5)
+    write_run(tmp_path, "fixed", "severe", 7, [50, 80, 80, 80, 80, 80])
+    write_run(tmp_path, "bagsac", "mild", 42, [10, 20, 30, 40, 50],
+              lambdas=[0.5] * 800 + [0.01] * 150 + [0.3] * 50)
+    text = report(tmp_path, tmp_path / "out", plots=False)
+    rows = {line.split(" | ")[0].strip("| "): line for line in text.splitlines()
+            if line.startswith("| fixed") or line.startswith("| bagsac ")}
+    assert "100.0 ± 16.3 (3 seeds)" in text
+    assert "| fixed | 100.0 | 120.0 | 80.0 | 100.0 | 16.3 | 80.0 |" in text  # multi-seed severe
+    assert "30.0 ± 14.1 (1 seed)" in text  # one seed: std over its last 5 evals
+    assert "| fixed | n/a | n/a | 6.7% |" in text  # collision: (0 + 20 + 0) / 3
+    assert "850 (85.0%)" in text  # lambda > 0.02 on 800 + 50 of 1000 logged steps
+    assert "| sac | n/a | n/a | n/a |" in text
+    csvs = sorted((tmp_path / "out").glob("*/*.csv"))
+    assert csvs and "fixed" in csvs[0].read_text()
+    assert len(load_runs(tmp_path)) == 4
+
+
+@pytest.mark.slow
+def test_smoke_grid_interrupted_resumed_and_reported(tmp_path):
+    runs = tmp_path / "runs"
+    specs = grid("smoke")
+    first = runs / specs[0].run_id / "summary.json"
+    argv = [sys.executable, "-m", "experiments.sweep", "smoke", "--runs-dir", str(runs),
+            "--refresh", "2"]
+    proc = subprocess.Popen(argv + ["--jobs", "1"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 300
+    while not first.exists() and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert first.exists(), "the first smoke run did not finish"
+    time.sleep(2)  # let the second run start
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out
+    assert not (runs / specs[1].run_id / "summary.json").exists()
+    stamp = first.stat().st_mtime_ns
+    resumed = subprocess.run(argv + ["--jobs", "2"], capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stdout
+    assert "1 already complete, 2 to run" in resumed.stdout
+    assert first.stat().st_mtime_ns == stamp  # the finished run was not run again
+    assert all((runs / s.run_id / "summary.json").exists() for s in specs)
+
+    listing = subprocess.run(argv[:4] + ["--runs-dir", str(runs), "--list"],
+                             capture_output=True, text=True).stdout
+    assert listing.count("done ") == 3
+
+    text = report(runs, tmp_path / "report")
+    for spec in specs:  # recompute each main-table cell from the metrics file by hand
+        evals = [json.loads(l) for l in (runs / spec.run_id / "metrics.jsonl").read_text().splitlines()
+                 if '"kind": "eval"' in l]
+        last = [e["mean_return"] for e in evals][-5:]
+        assert f"| {spec.method} | {np.mean(last):.1f} ± {np.std(last):.1f} (1 seed" in text
+    pngs = {p.name for p in (tmp_path / "report").glob("*/*.png")}
+    assert pngs == {"learning_curves.png", "lambda.png", "disagreement.png", "target_lambda.png"}
