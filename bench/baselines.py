@@ -9,10 +9,9 @@ import argparse
 
 import numpy as np
 
-from common.acting import evaluate
+from common.acting import EVAL_SEED_OFFSET, evaluate
 from common.config import preset
 from common.pomdp import PomdpEnv
-from services.serial.trainer import EVAL_SEED_OFFSET
 
 
 class FixedPolicy:

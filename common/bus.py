@@ -125,8 +125,10 @@ class Node:
 
     def _on_status(self, query: zenoh.Query) -> None:
         try:
-            body = {"service": self.service, "instance": self.instance,
-                    "dropped": dict(self.drops.counts), **self._status()}
+            body: dict[str, Any] = {"service": self.service, "instance": self.instance,
+                                    "ready": self.token is not None}
+            if self.token is not None:  # counters exist once the service is set up
+                body.update(dropped=dict(self.drops.counts), **self._status())
             query.reply(self.keys.status(self.service, self.instance), json.dumps(body))
         except Exception as exc:  # a status reply must never take the service down
             print(f"[{self.name}] status reply failed: {exc}", file=sys.stderr, flush=True)

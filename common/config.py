@@ -318,6 +318,21 @@ def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
+MISSING = object()
+
+
+def lookup(values: dict[str, Any], dotted: str, default: Any = MISSING) -> Any:
+    """`values["a"]["b"]` for "a.b" in a nested dict (e.g. `to_dict()`); `default` if absent."""
+    node: Any = values
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            if default is MISSING:
+                raise KeyError(dotted)
+            return default
+        node = node[part]
+    return node
+
+
 def config_differences(mine: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
     """Fields (dotted) where two configs of one run disagree, ignoring process-local ones."""
     a, b = _flatten(mine), _flatten(theirs)

@@ -17,6 +17,9 @@ from common.networks import BatchedEnsemble
 from common.replay import ReplayBuffer
 
 
+ENSEMBLE_SEED_OFFSET = 2  # members' init seed: run seed + offset, in every mode
+
+
 class DisagreementEnsemble:
     """N forward models f_i(h, a) -> target, one batched module, and their replay."""
 

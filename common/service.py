@@ -17,10 +17,12 @@ from common import wire
 from common.acting import ActingPolicy
 from common.bus import DEFAULT_ENDPOINT, Node, open_session
 from common.cli import add_config_arguments, parse_config
-from common.config import RunConfig, config_differences
+from common.config import RunConfig, config_differences, lookup
 from common.keys import Keys
 from common.metrics import MetricsWriter
 from common.telemetry import Telemetry
+
+WAIT_NOTICE_S = 10.0  # how often a waiting service says what it waits for
 
 
 def service_parser(prog: str, description: str) -> argparse.ArgumentParser:
@@ -67,20 +69,11 @@ def refuse_if_config_differs(session: Any, keys: Keys, cfg: RunConfig, me: str) 
             continue
         diffs = config_differences(mine, theirs)
         if diffs:
-            detail = "; ".join(f"{d}: {_lookup(mine, d)!r} here, {_lookup(theirs, d)!r} in {who}"
+            detail = "; ".join(f"{d}: {lookup(mine, d, None)!r} here, {lookup(theirs, d, None)!r} in {who}"
                                for d in diffs[:4])
             print(f"config error: {me} refuses to join run {cfg.run_id}: {detail}",
                   file=sys.stderr, flush=True)
             raise SystemExit(2)
-
-
-def _lookup(values: dict[str, Any], dotted: str) -> Any:
-    node: Any = values
-    for part in dotted.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
 
 
 class ServiceContext:

@@ -106,6 +106,8 @@ def _grids() -> dict[str, list[RunSpec]]:
                        env_id="highway-fast-v0", steps=6_000),
         "target-severe-10k": cross(("bagsac", "bagsac-state"), severe, (42,),
                                    env_id="highway-fast-v0", steps=10_000),
+        "severe-fast-10k": cross(PAPER_METHODS + ("bagsac-state",), severe, PAPER_SEEDS,
+                                 env_id="highway-fast-v0", steps=10_000),
     }
     grids["ablations"] = [s for name, g in grids.items() if name.startswith("ablation-") for s in g]
     grids["paper"] = list(dict.fromkeys(grids["main"] + grids["ablations"]))

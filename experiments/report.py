@@ -25,7 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common.config import POMDP_LEVELS, RunConfig, config_differences, from_dict, preset
+from common.config import RunConfig, config_differences, from_dict, lookup, preset
 from common.metrics import read_metrics
 from experiments.grids import ALL_METHODS, PAPER_LEVELS, PAPER_SEEDS
 
@@ -88,13 +88,7 @@ def variant_of(cfg: RunConfig) -> tuple[tuple[str, Any], ...]:
     mine = cfg.to_dict()
     diffs = [d for d in config_differences(mine, base.to_dict())
              if d not in NOT_A_VARIANT and not d.startswith(CLUSTER_FIELDS_PREFIX)]
-    return tuple((d, _lookup(mine, d)) for d in diffs)
-
-
-def _lookup(values: dict[str, Any], dotted: str) -> Any:
-    for part in dotted.split("."):
-        values = values[part]
-    return values
+    return tuple((d, lookup(mine, d)) for d in diffs)
 
 
 def load_run(run_dir: Path) -> Run | None:
@@ -121,9 +115,10 @@ def load_run(run_dir: Path) -> Run | None:
                np.asarray(u, dtype=float).reshape(-1, 2), (run_dir / "serial.rrd").exists(), summary)
 
 
-def load_runs(runs_dir: Path) -> list[Run]:
+def load_runs(runs_dir: Path, partial: bool = False) -> list[Run]:
+    """Runs with evaluations; unfinished ones (no summary record) only if `partial`."""
     runs = [load_run(d) for d in sorted(runs_dir.iterdir()) if d.is_dir()] if runs_dir.exists() else []
-    return [r for r in runs if r is not None and r.evals]
+    return [r for r in runs if r is not None and r.evals and (partial or r.summary)]
 
 
 # ----------------------------------------------------------------------------- tables
@@ -394,8 +389,8 @@ def plot_all(ix: Index, levels, setting_name: str, out: Path) -> list[Path]:
 # ----------------------------------------------------------------------------- main
 
 
-def report(runs_dir: Path, out: Path, plots: bool = True) -> str:
-    runs = load_runs(runs_dir)
+def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False) -> str:
+    runs = load_runs(runs_dir, partial)
     out.mkdir(parents=True, exist_ok=True)
     if not runs:
         text = f"No runs with evaluations under {runs_dir}.\n"
@@ -443,9 +438,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--runs-dir", type=Path, default=Path("runs"))
     parser.add_argument("--out", type=Path, default=None, help="default: <runs-dir>/report")
     parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument("--partial", action="store_true", help="include unfinished runs")
     args = parser.parse_args(argv)
     out = args.out or args.runs_dir / "report"
-    print(report(args.runs_dir, out, plots=not args.no_plots))
+    print(report(args.runs_dir, out, plots=not args.no_plots, partial=args.partial))
     print(f"(written to {out}/report.md, CSVs and PNGs beside it)")
 
 

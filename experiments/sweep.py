@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.config import config_differences
+from common.config import MISSING, config_differences, lookup
 from experiments.grids import GRIDS, RunSpec, grid
 
 CLUSTER_BASE_PORT = 7800
@@ -33,16 +33,10 @@ def is_complete(spec: RunSpec, runs_dir: Path) -> bool:
         return False
     expected = spec.config(str(runs_dir)).to_dict()
     # Fields added to the config after a run was made are not held against it.
-    differing = [d for d in config_differences(expected, saved) if _has(saved, d)]
+    differing = [d for d in config_differences(expected, saved)
+                 if lookup(saved, d, MISSING) is not MISSING]
     return (run_dir / "summary.json").exists() and not differing
 
-
-def _has(values: dict, dotted: str) -> bool:
-    for part in dotted.split("."):
-        if not isinstance(values, dict) or part not in values:
-            return False
-        values = values[part]
-    return True
 
 
 def command(spec: RunSpec, mode: str, runs_dir: Path, slot: int, actors: int) -> list[str]:
@@ -149,7 +143,8 @@ def sweep(name: str, specs: list[RunSpec], runs_dir: Path, jobs: int, mode: str,
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__)
     parser.add_argument("grid", choices=list(GRIDS))
-    parser.add_argument("--jobs", type=int, default=1, help="serial runs at once (<= cores)")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="serial runs at once; 0: one per core")
     parser.add_argument("--mode", choices=["serial", "cluster"], default="serial")
     parser.add_argument("--actors", type=int, default=2, help="actors per run in cluster mode")
     parser.add_argument("--runs-dir", type=Path, default=Path("runs"))
@@ -162,9 +157,9 @@ def main(argv: list[str] | None = None) -> int:
             mark = "done" if is_complete(spec, args.runs_dir) else "todo"
             print(f"{mark}  {spec.run_id}")
         return 0
-    if args.jobs < 1:
-        parser.error("--jobs must be >= 1")
-    jobs = 1 if args.mode == "cluster" else args.jobs
+    if args.jobs < 0:
+        parser.error("--jobs must be >= 0")
+    jobs = 1 if args.mode == "cluster" else (args.jobs or os.cpu_count() or 1)
     return sweep(args.grid, specs, args.runs_dir, jobs, args.mode, args.actors, args.refresh)
 
 

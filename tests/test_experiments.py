@@ -37,7 +37,7 @@ def test_grids_hold_the_paper_protocol():
 
 
 def write_run(root: Path, method: str, level: str, seed: int, returns, collisions=None,
-              lambdas=None, steps=15_000):
+              lambdas=None, steps=15_000, finished=True):
     cfg = preset(method, level, "highway-v0", seed, steps)
     cfg.run_id = f"{method}-{level}-s{seed}"
     run_dir = root / cfg.run_id
@@ -51,6 +51,8 @@ def write_run(root: Path, method: str, level: str, seed: int, returns, collision
         lines.append({"kind": "eval", "env_step": 1500 * (i + 1), "wall": 0, "mean_return": ret,
                       "collision_rate": (collisions or [0.0] * len(returns))[i],
                       "mean_speed": 25.0, "mean_abs_jerk": 1.0, "returns": [ret] * 5})
+    if finished:
+        lines.append({"kind": "summary", "env_step": steps, "wall": 0})
     (run_dir / "metrics.jsonl").write_text("\n".join(json.dumps(x) for x in lines) + "\n")
 
 
@@ -73,6 +75,13 @@ def test_report_tables_match_hand_computed_values(tmp_path):
     csvs = sorted((tmp_path / "out").glob("*/*.csv"))
     assert csvs and "fixed" in csvs[0].read_text()
     assert len(load_runs(tmp_path)) == 4
+
+
+def test_unfinished_runs_are_left_out_unless_asked(tmp_path):
+    write_run(tmp_path, "linear", "mild", 42, [10.0] * 5, finished=False)
+    assert load_runs(tmp_path) == []
+    assert "| linear | 10.0 ± 0.0 (1 seed)" in report(tmp_path, tmp_path / "o", plots=False,
+                                                       partial=True)
 
 
 @pytest.mark.slow

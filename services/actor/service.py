@@ -16,19 +16,18 @@ from typing import Any
 
 import numpy as np
 
-from common.acting import ActingPolicy, EnvLoop, evaluate
+from common.acting import EVAL_SEED_OFFSET, ActingPolicy, EnvLoop, evaluate
 from common.bus import AliveSet
 from common.pomdp import PomdpEnv
-from common.service import ServiceContext, load_policy_state
+from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
 
-EVAL_SEED_OFFSET = 10_000  # the serial trainer's eval scenarios, so both modes score alike
-WAIT_NOTICE_S = 10.0
 
 
 class ActorService:
     def __init__(self, argv: list[str] | None = None):
         self.sent = 0
         self.episodes = 0
+        self.evals_done = 0
         self.paused_s = 0.0
         self.progress: dict[str, Any] | None = None
         self.ctx = ServiceContext("actor", argv, __doc__ or "", self.counters,
@@ -50,12 +49,11 @@ class ActorService:
         else:
             self.eval_env = PomdpEnv(cfg.env, cfg.pomdp, cfg.train.seed + EVAL_SEED_OFFSET)
             self.eval_tx = ctx.node.publisher(ctx.keys.eval)
-            self.evals_done = 0
         ctx.ready()
 
     def counters(self) -> dict[str, Any]:
-        return {"role": getattr(self, "role", "?"), "sent": self.sent, "episodes": self.episodes,
-                "policy_version": self.policy.version if hasattr(self, "policy") else 0,
+        return {"role": self.role, "sent": self.sent, "episodes": self.episodes,
+                "evals": self.evals_done, "policy_version": self.policy.version,
                 "paused_s": round(self.paused_s, 1)}
 
     def _poll(self) -> None:

@@ -8,13 +8,11 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from common.ensemble import DisagreementEnsemble
+from common.ensemble import ENSEMBLE_SEED_OFFSET, DisagreementEnsemble
 from common.guidance import make_schedule
-from common.service import ServiceContext
+from common.service import WAIT_NOTICE_S, ServiceContext
 from common.telemetry import log10_or_nan
 
-ENSEMBLE_SEED_OFFSET = 2  # the serial trainer's, so both modes start from the same models
-WAIT_NOTICE_S = 10.0
 
 
 class EnsembleService:
@@ -30,8 +28,7 @@ class EnsembleService:
         ctx.ready()
 
     def counters(self) -> dict[str, Any]:
-        return {"env_steps": self.env_step, "updates": getattr(getattr(self, "ensemble", None),
-                                                                "updates", 0), **self.last}
+        return {"env_steps": self.env_step, "updates": self.ensemble.updates, **self.last}
 
     def _score(self, arrays: dict[str, Any]) -> None:
         ctx, cfg = self.ctx, self.ctx.cfg

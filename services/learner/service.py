@@ -21,12 +21,11 @@ from common.acting import ActingPolicy
 from common.gsac import GSACLearner, to_tensors, transition_columns
 from common.guidance import make_schedule
 from common.replay import ReplayBuffer
-from common.service import ServiceContext, policy_state
+from common.service import WAIT_NOTICE_S, ServiceContext, policy_state
 from common import wire
 
 UPDATES_PER_POLL = 4
 FINAL_EVAL_TIMEOUT_S = 900.0
-WAIT_NOTICE_S = 10.0
 
 
 class LearnerService:
@@ -69,11 +68,11 @@ class LearnerService:
         return sum(self.inserted.values())
 
     def counters(self) -> dict[str, Any]:
-        return {"env_steps": self.env_steps, "updates": self.learner.updates if hasattr(self, "learner") else 0,
+        return {"env_steps": self.env_steps, "updates": self.learner.updates,
                 "inserted": dict(self.inserted), "surplus_dropped": self.surplus,
                 "lambda": self.lam, "lambda_messages": self.lambda_messages,
                 "policy_lag": self.lag_sum / max(self.lag_count, 1),
-                "idle_s": round(getattr(self, "idle_s", 0.0), 1)}
+                "idle_s": round(self.idle_s, 1)}
 
     def target_updates(self) -> int:
         cfg = self.ctx.cfg

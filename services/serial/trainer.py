@@ -16,18 +16,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from common.acting import ActingPolicy, EnvLoop, EvalResult, evaluate
+from common.acting import EVAL_SEED_OFFSET, ActingPolicy, EnvLoop, EvalResult, evaluate
 from common.config import RunConfig
-from common.ensemble import DisagreementEnsemble
+from common.ensemble import ENSEMBLE_SEED_OFFSET, DisagreementEnsemble
 from common.gsac import GSACLearner, to_tensors, transition_columns
 from common.guidance import make_schedule
 from common.metrics import MetricsWriter
 from common.pomdp import PomdpEnv
 from common.replay import ReplayBuffer
 from common.telemetry import Telemetry, log10_or_nan
-
-EVAL_SEED_OFFSET = 10_000
-ENSEMBLE_SEED_OFFSET = 2
 
 
 def seed_everything(seed: int, threads: int) -> None:
