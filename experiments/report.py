@@ -49,6 +49,7 @@ class Run:
     lam: np.ndarray  # (n, 2): env_step, lambda
     u: np.ndarray  # (n, 2): env_step, u
     serial: bool
+    made: float  # when the run started (its config file's mtime)
     summary: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -112,7 +113,8 @@ def load_run(run_dir: Path) -> Run | None:
             summary = r
     evals.sort(key=lambda e: e["env_step"])
     return Run(run_dir.name, cfg, variant_of(cfg), evals, np.asarray(lam, dtype=float).reshape(-1, 2),
-               np.asarray(u, dtype=float).reshape(-1, 2), (run_dir / "serial.rrd").exists(), summary)
+               np.asarray(u, dtype=float).reshape(-1, 2), (run_dir / "serial.rrd").exists(),
+               (run_dir / "config.json").stat().st_mtime, summary)
 
 
 def load_runs(runs_dir: Path, partial: bool = False) -> list[Run]:
@@ -156,7 +158,14 @@ class Index:
 
     def __init__(self, runs: list[Run]):
         self.groups: dict[tuple, list[Run]] = defaultdict(list)
-        for r in runs:
+        self.repeats: list[str] = []  # run ids left out: an older run of the same cell and seed
+        newest: dict[tuple, Run] = {}
+        for r in sorted(runs, key=lambda r: r.made):
+            key = (r.method, r.level, r.variant, r.seed)
+            if key in newest:
+                self.repeats.append(newest[key].run_id)
+            newest[key] = r
+        for r in newest.values():
             self.groups[(r.method, r.level, r.variant)].append(r)
         for group in self.groups.values():
             group.sort(key=lambda r: (PAPER_SEEDS.index(r.seed) if r.seed in PAPER_SEEDS else 99, r.seed))
@@ -419,6 +428,8 @@ def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False)
                                       ix, methods, levels, driving_cell))
         tables += ablation_tables(ix)
         parts.append(f"## {name}\n")
+        if ix.repeats:
+            parts.append(f"Older repeats of a cell and seed left out: {', '.join(sorted(ix.repeats))}\n")
         setting_dir = out / tag
         setting_dir.mkdir(parents=True, exist_ok=True)
         for i, table in enumerate(tables):

@@ -77,6 +77,18 @@ def test_report_tables_match_hand_computed_values(tmp_path):
     assert len(load_runs(tmp_path)) == 4
 
 
+def test_a_repeated_seed_counts_once_newest_first(tmp_path):
+    write_run(tmp_path / "a", "gsac", "mild", 42, [10.0] * 5)
+    time.sleep(0.05)
+    write_run(tmp_path / "b", "gsac", "mild", 42, [30.0] * 5)
+    for d in (tmp_path / "a").iterdir():
+        d.rename(tmp_path / f"old-{d.name}")
+    for d in (tmp_path / "b").iterdir():
+        d.rename(tmp_path / d.name)
+    text = report(tmp_path, tmp_path / "o", plots=False)
+    assert "| gsac | 30.0 ± 0.0 (1 seed)" in text and "left out: old-gsac-mild-s42" in text
+
+
 def test_unfinished_runs_are_left_out_unless_asked(tmp_path):
     write_run(tmp_path, "linear", "mild", 42, [10.0] * 5, finished=False)
     assert load_runs(tmp_path) == []
