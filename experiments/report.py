@@ -213,9 +213,9 @@ def multiseed_table(ix: Index, methods, level: str) -> Table:
         runs = {r.seed: r for r in ix.get(m, level)}
         mean, std = seed_stats(list(runs.values()))
         scores = [r.score for r in runs.values() if r.score is not None]
-        cv = 100 * std / mean if mean else None
+        cv = 100 * std / mean if mean and len(scores) > 1 else None  # CV needs two seeds
         rows.append([m] + [fmt(runs[s].score) if s in runs else NA for s in seeds]
-                    + [fmt(mean), fmt(cv), fmt(min(scores)) if scores else NA])
+                    + [fmt(mean), fmt(cv), fmt(min(scores)) if len(scores) > 1 else NA])
     return Table(f"Multi-seed, {level} (last-5 per seed)", ["method", *[f"s{s}" for s in seeds],
                                                              "mean", "CV %", "min"], rows)
 
