@@ -22,7 +22,6 @@ from common.pomdp import PomdpEnv
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
 
 
-
 class ActorService:
     def __init__(self, argv: list[str] | None = None):
         self.sent = 0

@@ -14,7 +14,6 @@ from common.service import WAIT_NOTICE_S, ServiceContext
 from common.telemetry import log10_or_nan
 
 
-
 class EnsembleService:
     def __init__(self, argv: list[str] | None = None):
         self.env_step = 0

@@ -172,8 +172,11 @@ class LearnerService:
                 and self.learner.updates >= self.target_updates())
 
     def _final_eval_step(self) -> int:
-        tr = self.ctx.cfg.train
-        return (tr.total_steps // tr.eval_every) * tr.eval_every if tr.eval_episodes else 0
+        cfg = self.ctx.cfg
+        tr = cfg.train
+        if not (tr.eval_episodes and cfg.cluster.eval_actor):
+            return 0  # no eval actor in this run: nothing to wait for
+        return (tr.total_steps // tr.eval_every) * tr.eval_every
 
     def run(self) -> None:
         ctx, cfg = self.ctx, self.ctx.cfg
