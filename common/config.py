@@ -136,6 +136,7 @@ class ClusterConfig:
     progress_every_s: float = 0.25
     actor_lead: int = 256  # env steps an actor may run ahead of what the learner consumed
     actor_niceness: int = 10  # os.nice() of train actors: the learner is the critical path
+    pin_learner: bool = True  # learner alone on CPU 0, every other service on the other CPUs
 
 
 @dataclass
@@ -318,15 +319,16 @@ def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-MISSING = object()
+MISSING = object()  # what `lookup(..., MISSING)` returns for an absent field
+_REQUIRED = object()
 
 
-def lookup(values: dict[str, Any], dotted: str, default: Any = MISSING) -> Any:
+def lookup(values: dict[str, Any], dotted: str, default: Any = _REQUIRED) -> Any:
     """`values["a"]["b"]` for "a.b" in a nested dict (e.g. `to_dict()`); `default` if absent."""
     node: Any = values
     for part in dotted.split("."):
         if not isinstance(node, dict) or part not in node:
-            if default is MISSING:
+            if default is _REQUIRED:
                 raise KeyError(dotted)
             return default
         node = node[part]

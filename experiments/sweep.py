@@ -32,9 +32,9 @@ def is_complete(spec: RunSpec, runs_dir: Path) -> bool:
     except (OSError, ValueError):
         return False
     expected = spec.config(str(runs_dir)).to_dict()
-    # Fields added to the config after a run was made are not held against it.
+    # A field that only one side has (the config gained or lost it since) is no difference.
     differing = [d for d in config_differences(expected, saved)
-                 if lookup(saved, d, MISSING) is not MISSING]
+                 if MISSING not in (lookup(saved, d, MISSING), lookup(expected, d, MISSING))]
     return (run_dir / "summary.json").exists() and not differing
 
 

@@ -133,3 +133,23 @@ def test_smoke_grid_interrupted_resumed_and_reported(tmp_path):
         assert f"| {spec.method} | {np.mean(last):.1f} ± {np.std(last):.1f} (1 seed" in text
     pngs = {p.name for p in (tmp_path / "report").glob("*/*.png")}
     assert pngs == {"learning_curves.png", "lambda.png", "disagreement.png", "target_lambda.png"}
+
+
+def test_a_run_is_complete_only_with_a_summary_and_the_same_config(tmp_path):
+    from experiments.sweep import is_complete
+
+    spec = grid("smoke")[0]
+    run_dir = tmp_path / spec.run_id
+    run_dir.mkdir()
+    saved = spec.config(str(tmp_path)).to_dict()
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    assert not is_complete(spec, tmp_path)  # no summary yet: interrupted
+    (run_dir / "summary.json").write_text("{}")
+    assert is_complete(spec, tmp_path)
+    del saved["cluster"]["pin_learner"]  # made before the config had this field
+    saved["cluster"]["retired_field"] = 1  # or after it lost one
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    assert is_complete(spec, tmp_path)
+    saved["guidance"]["lambda_max"] = 0.3  # a different experiment
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    assert not is_complete(spec, tmp_path)
