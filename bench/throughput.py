@@ -1,7 +1,7 @@
 """`make bench`: env steps/s and updates/s of the serial trainer vs the zenoh cluster with 1 and
-2 actors, at updates_per_step 1, measured one after the other on this machine in one run.
+2 actors (and 2 actors with the learner not pinned to its own CPU), at updates_per_step 1, measured one after the other on this machine in one run.
 
-All three run the same config (default: bagsac, moderate, highway-fast-v0, 2,000 steps, no
+All of them run the same config (default: bagsac, moderate, highway-fast-v0, 2,000 steps, no
 evaluation so that only training is timed). Throughput counts from the first transition to
 the last update (serial: the whole loop). Prints a table and the ratios to serial, and writes
 them to bench-results/throughput.json.
@@ -39,14 +39,14 @@ def run_serial(args: argparse.Namespace) -> dict:
             "env_steps": summary["env_steps"], "updates": summary["updates"]}
 
 
-def run_cluster(args: argparse.Namespace, actors: int, port: int) -> dict:
-    run_id = f"bench-cluster-{actors}"
+def run_cluster(args: argparse.Namespace, actors: int, port: int, pinned: bool = True) -> dict:
+    run_id = f"bench-cluster-{actors}" + ("" if pinned else "-unpinned")
     cfg = bench_config(args, run_id)
     argv = [sys.executable, "-m", "services.cluster", "up", "--method", args.method,
             "--level", args.level, "--env", args.env, "--steps", str(args.steps), "--seed", "0",
             "--run-id", run_id, "--runs-dir", cfg.runs_dir, "--actors", str(actors),
             "--port", str(port), "--refresh", "5", "--set", "train.eval_episodes=0",
-            "--set", "cluster.eval_actor=false"]
+            "--set", "cluster.eval_actor=false", "--set", f"cluster.pin_learner={pinned}"]
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=3600)
     if proc.returncode != 0:
         raise SystemExit(f"cluster with {actors} actor(s) failed:\n{proc.stdout[-2000:]}{proc.stderr[-2000:]}")
@@ -71,9 +71,10 @@ def main() -> None:
     t0 = time.time()
     rows["serial"] = run_serial(args)
     print(f"  serial     {rows['serial']['env_steps_per_s']:7.1f} env/s", flush=True)
-    for actors in (1, 2):
-        rows[f"cluster-{actors}"] = run_cluster(args, actors, args.port + actors)
-        print(f"  cluster-{actors}  {rows[f'cluster-{actors}']['env_steps_per_s']:7.1f} env/s", flush=True)
+    for name, actors, pinned in (("cluster-1", 1, True), ("cluster-2", 2, True),
+                                 ("cluster-2-unpinned", 2, False)):
+        rows[name] = run_cluster(args, actors, args.port + len(rows), pinned)
+        print(f"  {name:18s} {rows[name]['env_steps_per_s']:7.1f} env/s", flush=True)
     base = rows["serial"]["env_steps_per_s"]
     print(f"\n| mode | env steps/s | updates/s | updates per env step | x serial env steps/s |")
     print("|---|---|---|---|---|")
