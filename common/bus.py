@@ -171,7 +171,6 @@ class Inbox:
     def __init__(self, node: Node, schema: wire.Schema, latest_only: bool):
         self.node, self.schema, self.latest_only = node, schema, latest_only
         self.queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-        self.received = 0
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         self.queue.put((str(sample.key_expr), sample.payload.to_bytes()))
@@ -186,7 +185,6 @@ class Inbox:
                 break
             try:
                 out.append(wire.decode(payload, self.schema))
-                self.received += 1
             except wire.WireError as exc:
                 self.node.drops.drop(sender_of(payload, key), key, str(exc))
         return out[-1:] if self.latest_only else out

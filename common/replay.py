@@ -15,7 +15,6 @@ class ReplayBuffer:
         self.rng = np.random.default_rng(seed)
         self.size = 0
         self.cursor = 0
-        self.inserted = 0
 
     def add_batch(self, batch: dict[str, np.ndarray]) -> None:
         """Insert rows; every column of the buffer must be present with a leading batch axis."""
@@ -28,7 +27,6 @@ class ReplayBuffer:
             column[idx] = batch[name]
         self.cursor = int((self.cursor + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
-        self.inserted += n
 
     def add(self, row: dict[str, np.ndarray | float]) -> None:
         """Insert one row."""
