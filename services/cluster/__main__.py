@@ -138,9 +138,14 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
         print(f"done: {summary['env_steps']} env steps, {summary['updates']} updates in "
               f"{summary['wall_seconds']:.0f}s ({summary['env_steps_per_s']:.1f} env/s, "
               f"{summary['updates_per_s']:.1f} upd/s), last eval return "
-              f"{summary['last_eval_return']}, policy lag {summary['policy_lag']:.1f} updates")
+              f"{_one_decimal(summary['last_eval_return'])}, policy lag "
+              f"{summary['policy_lag']:.1f} updates")
     print(f"recording: rerun {run_dir}/*.rrd   (or: make view)")
     return 0 if summary_path.exists() and not interrupted else 1
+
+
+def _one_decimal(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.1f}"
 
 
 def send_stop(session: zenoh.Session, run_id: str, reason: str) -> None:
