@@ -272,8 +272,14 @@ def ablation_tables(ix: Index) -> list[Table]:
     def params(runs, v):
         return f"+{ensemble_params(runs[0].cfg) / 1000:.0f}K" if runs else NA
 
+    one_member = _wall(ix.get("bagsac", "moderate", (("ensemble.num_members", 1),)))
+
     def train_time(runs, v):
-        return fmt(_wall(runs), 0, " s") if runs else NA
+        wall = _wall(runs)
+        if wall is None:
+            return NA
+        ratio = f" ({wall / one_member:.2f}x N=1)" if one_member else ""
+        return f"{wall:.0f} s{ratio}"
 
     def best(runs, v):
         return fmt(max(e["mean_return"] for r in runs for e in r.evals)) if runs else NA
