@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.config import preset
+from common.config import preset, set_field
 from experiments.grids import GRIDS, grid
 from experiments.report import load_runs, report
 
@@ -37,9 +37,11 @@ def test_grids_hold_the_paper_protocol():
 
 
 def write_run(root: Path, method: str, level: str, seed: int, returns, collisions=None,
-              lambdas=None, steps=15_000, finished=True):
+              lambdas=None, steps=15_000, finished=True, overrides=(), train_seconds=None):
     cfg = preset(method, level, "highway-v0", seed, steps)
-    cfg.run_id = f"{method}-{level}-s{seed}"
+    for dotted, value in overrides:
+        set_field(cfg, dotted, value)
+    cfg.run_id = f"{method}-{level}-s{seed}" + "".join(f"-{v}" for _, v in overrides)
     run_dir = root / cfg.run_id
     run_dir.mkdir(parents=True)
     (run_dir / "config.json").write_text(json.dumps(cfg.to_dict()))
@@ -52,7 +54,8 @@ def write_run(root: Path, method: str, level: str, seed: int, returns, collision
                       "collision_rate": (collisions or [0.0] * len(returns))[i],
                       "mean_speed": 25.0, "mean_abs_jerk": 1.0, "returns": [ret] * 5})
     if finished:
-        lines.append({"kind": "summary", "env_step": steps, "wall": 0})
+        lines.append({"kind": "summary", "env_step": steps, "wall": 0,
+                      "train_seconds": train_seconds})
     (run_dir / "metrics.jsonl").write_text("\n".join(json.dumps(x) for x in lines) + "\n")
 
 
@@ -75,6 +78,18 @@ def test_report_tables_match_hand_computed_values(tmp_path):
     csvs = sorted((tmp_path / "out").glob("*/*.csv"))
     assert csvs and "fixed" in csvs[0].read_text()
     assert len(load_runs(tmp_path)) == 4
+
+
+def test_ensemble_ablation_rows_with_params_and_relative_time(tmp_path):
+    for n, seconds in ((1, 100.0), (5, 125.0)):
+        write_run(tmp_path, "bagsac", "moderate", 42, [float(n)] * 5,
+                  overrides=(("ensemble.num_members", n),) if n != 5 else (),
+                  train_seconds=seconds)
+    text = report(tmp_path, tmp_path / "o", plots=False)
+    # 5 members of 77 -> 64 -> 64 -> 25: 10,777 parameters each
+    assert "| 5 (default) | 5.0 | 0.0 | 1 | +54K | 125 s (1.25x N=1) |" in text
+    assert "| 1 | 1.0 | 0.0 | 1 | +11K | 100 s (1.00x N=1) |" in text
+    assert "| 7 | n/a | n/a | n/a | n/a | n/a |" in text
 
 
 def test_a_repeated_seed_counts_once_newest_first(tmp_path):
