@@ -40,8 +40,9 @@ class ActorService:
         self.alive = AliveSet(ctx.session, ctx.keys)
         index = int(ctx.instance) if ctx.instance.isdigit() else zlib.crc32(ctx.instance.encode()) % 997
         if self.role == "train":
-            self.loops = [EnvLoop(PomdpEnv(cfg.env, cfg.pomdp,
-                                           cfg.train.seed + 1000 * (index + 1) + e), self.policy, cfg)
+            # env seeds of actors stay clear of the eval scenarios (seed + EVAL_SEED_OFFSET + i)
+            base = cfg.train.seed + 2 * EVAL_SEED_OFFSET + 1000 * index
+            self.loops = [EnvLoop(PomdpEnv(cfg.env, cfg.pomdp, base + e), self.policy, cfg)
                           for e in range(cfg.cluster.envs_per_actor)]
             self.tx = ctx.node.publisher(ctx.keys.transitions(ctx.name))
             self.episode_tx = ctx.node.publisher(ctx.keys.episodes(ctx.name))
