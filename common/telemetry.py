@@ -33,6 +33,18 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
+def update_entities(metrics: dict[str, float]) -> dict[str, float]:
+    """Entity paths of a learner update's metrics: alpha_* under alpha/, the rest under loss/."""
+    return {(f"alpha/{k[len('alpha_'):]}" if k.startswith("alpha_") else f"loss/{k}"): v
+            for k, v in metrics.items()}
+
+
+def eval_entities(result) -> dict[str, float]:
+    """Entity paths of an evaluation (an `acting.EvalResult`)."""
+    return {"returns/eval": result.mean_return, "eval/collision_rate": result.collision_rate,
+            "eval/mean_speed": result.mean_speed, "eval/mean_abs_jerk": result.mean_abs_jerk}
+
+
 def log10_or_nan(x: float) -> float:
     return math.log10(x) if x > 0 else float("nan")
 

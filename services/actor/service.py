@@ -20,6 +20,7 @@ from common.acting import EVAL_SEED_OFFSET, ActingPolicy, EnvLoop, evaluate
 from common.bus import AliveSet
 from common.pomdp import PomdpEnv
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
+from common.telemetry import eval_entities
 
 
 class ActorService:
@@ -167,8 +168,7 @@ class ActorService:
             ctx.publish(self.eval_tx, ctx.schemas.eval,
                         {"env_step": next_eval, "policy_version": self.policy.version, **fields},
                         {"returns": returns})
-            ctx.telemetry.scalars(next_eval, {"returns/eval": result.mean_return,
-                                              "eval/collision_rate": result.collision_rate})
+            ctx.telemetry.scalars(next_eval, eval_entities(result))
             ctx.say(f"eval at env step {next_eval}: return {result.mean_return:.1f}, "
                     f"collisions {result.collision_rate:.0%} (policy v{self.policy.version})")
             self.evals_done += 1

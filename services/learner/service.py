@@ -22,6 +22,7 @@ from common.gsac import GSACLearner, to_tensors, transition_columns
 from common.guidance import make_schedule
 from common.replay import ReplayBuffer
 from common.service import WAIT_NOTICE_S, ServiceContext, policy_state
+from common.telemetry import update_entities
 from common import wire
 
 UPDATES_PER_POLL = 4
@@ -138,13 +139,9 @@ class LearnerService:
         values = {"lambda": self.lam, "u": self.u, "updates": self.learner.updates,
                   "policy_lag": self.lag_sum / max(self.lag_count, 1), **self.calibration, **metrics}
         self.metrics.write("step", step, **values)
-        scalars = {"guidance/lambda_used": self.lam, "throughput/policy_lag": values["policy_lag"]}
-        for key, value in metrics.items():
-            if key.startswith("alpha_"):
-                scalars[f"alpha/{key[len('alpha_'):]}"] = value
-            else:
-                scalars[f"loss/{key}"] = value
-        self.ctx.telemetry.scalars(step, scalars)
+        self.ctx.telemetry.scalars(step, {"guidance/lambda_used": self.lam,
+                                          "throughput/policy_lag": values["policy_lag"],
+                                          **update_entities(metrics)})
 
     def _publish_weights(self) -> None:
         arrays = {k: v.detach().numpy() for k, v in policy_state(self.policy).items()}

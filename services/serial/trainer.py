@@ -24,7 +24,7 @@ from common.guidance import make_schedule
 from common.metrics import MetricsWriter
 from common.pomdp import PomdpEnv
 from common.replay import ReplayBuffer
-from common.telemetry import Telemetry, log10_or_nan
+from common.telemetry import Telemetry, eval_entities, log10_or_nan, update_entities
 
 
 def seed_everything(seed: int, threads: int) -> None:
@@ -36,11 +36,6 @@ def seed_everything(seed: int, threads: int) -> None:
 def write_config(run_dir: Path, cfg: RunConfig) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
-
-
-def eval_scalars(result: EvalResult) -> dict[str, float]:
-    return {"returns/eval": result.mean_return, "eval/collision_rate": result.collision_rate,
-            "eval/mean_speed": result.mean_speed, "eval/mean_abs_jerk": result.mean_abs_jerk}
 
 
 class SerialTrainer:
@@ -96,7 +91,7 @@ class SerialTrainer:
             if ensemble_loss is not None:
                 step_values["ensemble_loss"] = ensemble_loss
             self.metrics.write("step", t, **step_values)
-            self._log_step(t, step_values)
+            self._log_step(t, step_values, step_losses)
 
             if finished is not None:
                 episodes += 1
@@ -110,7 +105,7 @@ class SerialTrainer:
                 last_eval = evaluate(self.policy, self.eval_env, cfg, tr.seed + EVAL_SEED_OFFSET)
                 eval_seconds += time.monotonic() - eval_start
                 self.metrics.write("eval", t + 1, **asdict(last_eval))
-                self.telemetry.scalars(t + 1, eval_scalars(last_eval))
+                self.telemetry.scalars(t + 1, eval_entities(last_eval))
             if (t + 1) % tr.progress_every == 0 or t + 1 == tr.total_steps:
                 train_seconds = max(time.monotonic() - start - eval_seconds, 1e-9)
                 self._progress(t + 1, train_seconds, lam, u, last_episode, last_eval)
@@ -131,7 +126,7 @@ class SerialTrainer:
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return summary
 
-    def _log_step(self, t: int, values: dict[str, Any]) -> None:
+    def _log_step(self, t: int, values: dict[str, Any], losses: dict[str, float]) -> None:
         scalars = {"guidance/lambda": values["lambda"]}
         if values["u"] is not None:
             scalars["disagreement/log10_u"] = log10_or_nan(values["u"])
@@ -139,11 +134,9 @@ class SerialTrainer:
                 if key in values:
                     scalars[f"disagreement/log10_{key}"] = log10_or_nan(values[key])
         if t % self.cfg.train.log_every == 0:
-            for key, value in values.items():
-                if key.endswith("_loss") or key in ("q_mean", "distill_gap"):
-                    scalars[f"loss/{key}"] = value
-                elif key.startswith("alpha_"):
-                    scalars[f"alpha/{key[len('alpha_'):]}"] = value
+            scalars.update(update_entities(losses))
+            if "ensemble_loss" in values:
+                scalars["loss/ensemble_loss"] = values["ensemble_loss"]
         self.telemetry.scalars(t, scalars)
 
     def _progress(self, step: int, seconds: float, lam: float, u: float | None,
