@@ -63,9 +63,10 @@ experiment: install
 report: install
 	$(PY) -m experiments.report $(ARGS)
 
-# Serial vs cluster (1 and 2 actors) throughput, side by side in one run.
+# Simulation, update and training throughput (serial vs cluster), side by side in one run;
+# writes bench-results/bench.json and bench.png, e.g. `make bench ARGS="--only sim"`.
 bench: install
-	$(PY) -m bench.throughput $(ARGS)
+	$(PY) -m bench $(ARGS)
 
 clean:
 	rm -rf runs bench-results .pytest_cache

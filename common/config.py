@@ -135,8 +135,10 @@ class ClusterConfig:
     weights_every: int = 20  # P: the learner publishes weights every P updates
     progress_every_s: float = 0.25
     actor_lead: int = 256  # env steps an actor may run ahead of what the learner consumed
-    actor_niceness: int = 10  # os.nice() of train actors: the learner is the critical path
-    pin_learner: bool = True  # learner alone on CPU 0, every other service on the other CPUs
+    actor_niceness: int = 10  # os.nice() of train and eval actors: the learner comes first
+    # learner alone on CPU 0, every other service on the other CPUs. Off: on 2 cores it starves
+    # the actors whenever the env step costs more than the update (measured in `make bench`).
+    pin_learner: bool = False
 
 
 @dataclass

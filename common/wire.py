@@ -179,6 +179,6 @@ class Schemas:
         self.eval = Schema("bagsac.eval", 1, {
             "sender": str, "env_step": int, "mean_return": NUMBER, "std_return": NUMBER,
             "collision_rate": NUMBER, "mean_speed": NUMBER, "mean_length": NUMBER,
-            "mean_abs_jerk": NUMBER, "policy_version": int},
+            "mean_abs_jerk": NUMBER, "policy_version": int, "seconds": NUMBER},
             {"returns": ArraySpec("<f8", (BATCH,))})
         self.control = CONTROL

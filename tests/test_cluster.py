@@ -117,7 +117,19 @@ def test_the_run_completes_and_reports(cluster):
     summary = json.loads((cluster["run_dir"] / "summary.json").read_text())
     assert summary["env_steps"] == STEPS
     assert summary["updates"] == STEPS - 256 + 1  # updates_per_step 1 after learning_starts
+    assert summary["updates_per_env_step"] == 1.0
+    assert summary["eval_seconds"] > 0  # the eval actor's time, reported by the learner
     assert "recording: rerun" in cluster["output"]
+
+
+def test_the_summary_holds_every_process_cpu_share(cluster):
+    cpu = json.loads((cluster["run_dir"] / "summary.json").read_text())["cpu"]
+    shares = {name: p["share"] for name, p in cpu["processes"].items()}
+    assert set(shares) == {"router", "learner-0", "ensemble-0", "actor-0", "actor-1", "actor-eval"}
+    assert all(0 <= s <= cpu["cpus"] + 0.05 for s in shares.values())
+    assert shares["learner-0"] > 0.05 and shares["actor-0"] > 0.05  # both did real work
+    assert cpu["total_share"] == pytest.approx(sum(shares.values()), abs=0.01)
+    assert "CPU (cores busy while training" in cluster["output"]
 
 
 def test_transitions_reached_the_replay_from_both_actors_and_the_outsider(cluster):

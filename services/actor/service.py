@@ -93,6 +93,7 @@ class ActorService:
         return self.sent - acked > lead or backlog > lead
 
     def run(self) -> None:
+        os.nice(self.ctx.cfg.cluster.actor_niceness)
         try:
             self._run_train() if self.role == "train" else self._run_eval()
         finally:
@@ -108,7 +109,6 @@ class ActorService:
 
     def _run_train(self) -> None:
         ctx, cfg = self.ctx, self.ctx.cfg
-        os.nice(cfg.cluster.actor_niceness)
         pending: list[dict[str, Any]] = []
         notice = time.monotonic()
         while not ctx.node.stop.is_set() and not self._learner_done():
@@ -162,12 +162,13 @@ class ActorService:
                     break
                 notice = self._wait(f"env step {next_eval} on {ctx.keys.progress}", notice)
                 continue
+            started = time.monotonic()
             result = evaluate(self.policy, self.eval_env, cfg, cfg.train.seed + EVAL_SEED_OFFSET)
             fields = asdict(result)
             returns = np.asarray(fields.pop("returns"), dtype=np.float64)
             ctx.publish(self.eval_tx, ctx.schemas.eval,
-                        {"env_step": next_eval, "policy_version": self.policy.version, **fields},
-                        {"returns": returns})
+                        {"env_step": next_eval, "policy_version": self.policy.version,
+                         "seconds": time.monotonic() - started, **fields}, {"returns": returns})
             ctx.telemetry.scalars(next_eval, eval_entities(result))
             ctx.say(f"eval at env step {next_eval}: return {result.mean_return:.1f}, "
                     f"collisions {result.collision_rate:.0%} (policy v{self.policy.version})")

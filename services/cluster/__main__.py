@@ -26,6 +26,7 @@ from common.bus import AliveSet, client_config, open_session
 from common.cli import add_config_arguments, parse_config
 from common.config import RunConfig, from_dict
 from common.keys import Keys
+from common.procstat import CpuWindow
 
 CURRENT = ".current"  # runs/.current holds the id of the newest cluster run
 STOP_GRACE_S = 20.0
@@ -51,9 +52,14 @@ def service_commands(cfg: RunConfig, config_path: Path, endpoint: str,
 
 
 class Monitor:
-    """A zenoh client that watches progress, lambda, eval and liveliness for the progress line."""
+    """A zenoh client that watches progress, lambda, eval and liveliness for the progress line.
 
-    def __init__(self, session: zenoh.Session, keys: Keys, schemas: wire.Schemas):
+    It also times the run's CPU window: from the first progress with inserted transitions to
+    the progress that says training is done.
+    """
+
+    def __init__(self, session: zenoh.Session, keys: Keys, schemas: wire.Schemas, cpu: CpuWindow):
+        self.cpu = cpu
         self.progress: dict[str, Any] = {}
         self.lam: dict[str, Any] = {}
         self.eval: dict[str, Any] = {}
@@ -67,9 +73,15 @@ class Monitor:
     def _sink(self, schema: wire.Schema, attr: str):
         def on_sample(sample: zenoh.Sample) -> None:
             try:
-                setattr(self, attr, wire.decode(sample.payload.to_bytes(), schema).scalars)
+                scalars = wire.decode(sample.payload.to_bytes(), schema).scalars
             except wire.WireError:
-                pass  # the services count and report bad payloads; the view just skips them
+                return  # the services count and report bad payloads; the view just skips them
+            setattr(self, attr, scalars)
+            if attr == "progress":
+                if scalars["env_step"] > 0:
+                    self.cpu.start()
+                if scalars["done"]:
+                    self.cpu.stop()
         return on_sample
 
     def line(self, cfg: RunConfig, names: list[str], elapsed: float) -> str:
@@ -113,7 +125,8 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
     print(f"run {cfg.run_id}: {cfg.method} / {cfg.pomdp.level} / {cfg.env.env_id}, "
           f"{cfg.cluster.actors} actors, {cfg.train.total_steps} steps; logs in {run_dir / 'logs'}",
           flush=True)
-    monitor = Monitor(session, Keys(cfg.run_id), wire.Schemas(cfg, {}))
+    cpu = CpuWindow({n: p.pid for n, p in procs.items()})
+    monitor = Monitor(session, Keys(cfg.run_id), wire.Schemas(cfg, {}), cpu)
     names = list(commands)
     start_t = time.monotonic()
     reported: set[str] = set()
@@ -135,11 +148,17 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
     summary_path = run_dir / "summary.json"
     if summary_path.exists():
         summary = json.loads(summary_path.read_text())
+        summary["cpu"] = cpu.report()
+        summary_path.write_text(json.dumps(summary, indent=2) + "\n")
         print(f"done: {summary['env_steps']} env steps, {summary['updates']} updates in "
               f"{summary['wall_seconds']:.0f}s ({summary['env_steps_per_s']:.1f} env/s, "
               f"{summary['updates_per_s']:.1f} upd/s), last eval return "
               f"{_one_decimal(summary['last_eval_return'])}, policy lag "
               f"{summary['policy_lag']:.1f} updates")
+        if summary["cpu"]:
+            shares = ", ".join(f"{n} {p['share']:.2f}" for n, p in summary["cpu"]["processes"].items())
+            print(f"CPU (cores busy while training, of {summary['cpu']['cpus']}): "
+                  f"{summary['cpu']['total_share']:.2f} total; {shares}")
     print(f"recording: rerun {run_dir}/*.rrd   (or: make view)")
     return 0 if summary_path.exists() and not interrupted else 1
 

@@ -57,6 +57,7 @@ class LearnerService:
         self.metrics = ctx.metrics("metrics.jsonl")
         self.last_eval_step = 0
         self.last_eval_return: float | None = None
+        self.eval_seconds = 0.0  # the eval actor's time spent evaluating, concurrent with training
         self.window = (time.monotonic(), 0, 0)  # (time, env steps, updates) for the rates
         self.rates = (0.0, 0.0)
         self.first_insert: float | None = None  # throughput counts from the first data ...
@@ -113,6 +114,7 @@ class LearnerService:
         for msg in self.evals.drain():
             self.last_eval_step = max(self.last_eval_step, msg.scalars["env_step"])
             self.last_eval_return = msg.scalars["mean_return"]
+            self.eval_seconds += msg.scalars["seconds"]
             fields = {k: v for k, v in msg.scalars.items() if k != "env_step"}
             self.metrics.write("eval", msg.scalars["env_step"], returns=msg.arrays["returns"].tolist(),
                                **fields)
@@ -227,7 +229,10 @@ class LearnerService:
                    "train_seconds": training,
                    "env_steps_per_s": self.env_steps / training,
                    "updates_per_s": self.learner.updates / training,
+                   "updates_per_env_step": self.learner.updates / max(
+                       self.env_steps - ctx.cfg.sac.learning_starts + 1, 1),
                    "last_eval_return": self.last_eval_return,
+                   "eval_seconds": self.eval_seconds,
                    "policy_lag": self.lag_sum / max(self.lag_count, 1),
                    "learner_idle_fraction": self.idle_s / training,
                    "dropped_payloads": dict(ctx.node.drops.counts),

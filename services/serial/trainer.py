@@ -116,6 +116,9 @@ class SerialTrainer:
             "updates": self.learner.updates, "episodes": episodes,
             "env_steps_per_s": tr.total_steps / train_seconds,
             "updates_per_s": self.learner.updates / train_seconds,
+            "updates_per_env_step": self.learner.updates / max(
+                tr.total_steps - cfg.sac.learning_starts + 1, 1),
+            "wall_seconds": time.monotonic() - start,
             "train_seconds": train_seconds, "eval_seconds": eval_seconds,
             "last_eval_return": last_eval.mean_return if last_eval else None,
             "calibration": self.schedule.calibration(),

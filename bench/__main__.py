@@ -1,0 +1,122 @@
+"""`make bench`: every speed figure of the README, side by side in one run on this machine.
+
+1. `sim`: env steps/s of stock vs accelerated highway-env (bench/sim.py);
+2. `update`: the isolated GSAC update rate, reference vs fast path, beside its compute bound
+   (bench/update.py);
+3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation
+   and the limit they set on this machine's cores; then training throughput of the serial
+   trainer and of the cluster with 1 and 2 actors, each process's CPU share, and the fraction
+   of the limit reached (bench/costs.py, bench/throughput.py).
+
+Writes bench-results/bench.json and bench-results/bench.png. Run nothing else meanwhile: the
+ratios are only meaningful on an otherwise idle machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+from bench import costs, sim, throughput, update
+from bench.throughput import OUT, Setting
+from common.procstat import usable_cpus
+
+ENVS = ("highway-v0", "highway-fast-v0")
+
+
+def machine() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        model = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")
+                     if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{model}, {usable_cpus()} CPUs, Python {platform.python_version()}"
+
+
+def bench_sim(args: argparse.Namespace) -> dict:
+    rows = {}
+    for env_id in ENVS:
+        stock = sim.measure(env_id, args.sim_steps, accelerated=False)
+        fast = sim.measure(env_id, args.sim_steps, accelerated=True)
+        rows[env_id] = {"stock": stock, "accelerated": fast,
+                        "speedup": fast["env_steps_per_s"] / stock["env_steps_per_s"]}
+        print(f"  sim {env_id:16s} stock {stock['env_steps_per_s']:7.1f}  accelerated "
+              f"{fast['env_steps_per_s']:7.1f} env steps/s  ({rows[env_id]['speedup']:.2f}x)",
+              flush=True)
+    return rows
+
+
+def bench_update(args: argparse.Namespace) -> dict:
+    rows = {}
+    for method in ("bagsac", "sac"):
+        rows[method] = update.measure(method, batch=256)
+        r = rows[method]
+        print(f"  update {method:7s} reference {r['reference_per_s']:6.1f}/s  fast "
+              f"{r['fast_per_s']:6.1f}/s ({r['speedup']:.2f}x); compute bound "
+              f"{r['bound_per_s']:6.1f}/s, reached {r['fraction_of_bound']:.0%}", flush=True)
+    return rows
+
+
+def bench_throughput(args: argparse.Namespace) -> dict:
+    rows = {}
+    cpus = usable_cpus()
+    for i, env_id in enumerate(ENVS):
+        setting = Setting(args.method, args.level, env_id, args.steps)
+        cfg = throughput.bench_config(setting, "costs")
+        cost = costs.measure_costs(cfg)
+        ceiling = costs.limit(cost, cfg.train.updates_per_step, cpus)
+        row = {"costs": cost, "limit_env_steps_per_s": ceiling, "cpus": cpus,
+               "serial": throughput.run_serial(setting)}
+        print(f"  {env_id}: env step {cost['env_step_s'] * 1e3:.2f} ms, update "
+              f"{cost['update_s'] * 1e3:.2f} ms, ensemble {cost['ensemble_step_s'] * 1e3:.2f} ms "
+              f"-> limit {ceiling:.1f} env steps/s on {cpus} CPUs; serial "
+              f"{row['serial']['env_steps_per_s']:.1f}", flush=True)
+        for actors in (1, 2):
+            result = throughput.run_cluster(setting, actors, args.port + 10 * i + actors)
+            result["x_serial"] = result["env_steps_per_s"] / row["serial"]["env_steps_per_s"]
+            result["fraction_of_limit"] = result["env_steps_per_s"] / ceiling
+            row[f"cluster-{actors}"] = result
+            shares = result["cpu"]["processes"] if result["cpu"] else {}
+            print(f"    cluster, {actors} actor(s): {result['env_steps_per_s']:.1f} env steps/s "
+                  f"({result['x_serial']:.2f}x serial, {result['fraction_of_limit']:.0%} of the "
+                  f"limit); CPU shares " + ", ".join(f"{n} {p['share']:.2f}" for n, p in shares.items()),
+                  flush=True)
+        rows[env_id] = row
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", default="sim,update,throughput",
+                        help="comma-separated sections to run")
+    parser.add_argument("--method", default="bagsac")
+    parser.add_argument("--level", default="moderate")
+    parser.add_argument("--steps", type=int, default=2000, help="env steps of each throughput run")
+    parser.add_argument("--sim-steps", type=int, default=600, help="env steps of each sim measurement")
+    parser.add_argument("--port", type=int, default=7547)
+    args = parser.parse_args()
+    OUT.mkdir(exist_ok=True)
+    sections = {"sim": bench_sim, "update": bench_update, "throughput": bench_throughput}
+    chosen = [s.strip() for s in args.only.split(",")]
+    unknown = set(chosen) - set(sections)
+    if unknown:
+        parser.error(f"--only: unknown sections {sorted(unknown)}; choose from {sorted(sections)}")
+    result = {"machine": machine(), "args": vars(args), "load_at_start": os.getloadavg()[0]}
+    print(f"bench on {result['machine']} (load average {result['load_at_start']:.2f})", flush=True)
+    t0 = time.monotonic()
+    for name in chosen:
+        result[name] = sections[name](args)
+    result["seconds"] = time.monotonic() - t0
+    (OUT / "bench.json").write_text(json.dumps(result, indent=2) + "\n")
+    from bench.chart import draw
+    draw(result, OUT / "bench.png")
+    print(f"\n{result['seconds']:.0f} s; written to {OUT / 'bench.json'} and {OUT / 'bench.png'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,63 @@
+"""The bar chart of a `make bench` result: one panel per section that was run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def _bars(ax, labels: list[str], values: list[float], colours: list[str]) -> None:
+    bars = ax.bar(labels, values, color=colours)
+    ax.bar_label(bars, fmt="%.1f", fontsize=8)
+    ax.tick_params(axis="x", labelsize=8, rotation=20)
+
+
+def draw(result: dict, path: Path) -> None:
+    """Write `path` (PNG): sim speed-ups, update rates, cluster throughput against its limit."""
+    panels = [name for name in ("sim", "update", "throughput") if name in result]
+    if not panels:
+        return
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.2), squeeze=False)
+    for ax, name in zip(axes[0], panels):
+        data = result[name]
+        if name == "sim":
+            labels, values, colours = [], [], []
+            for env_id, row in data.items():
+                labels += [f"{env_id}\nstock", f"{env_id}\naccelerated"]
+                values += [row["stock"]["env_steps_per_s"], row["accelerated"]["env_steps_per_s"]]
+                colours += ["#9e9e9e", "#1f77b4"]
+            _bars(ax, labels, values, colours)
+            ax.set_title("Simulation: stock vs accelerated highway-env")
+            ax.set_ylabel("env steps/s (POMDP env alone)")
+        elif name == "update":
+            labels, values, colours = [], [], []
+            for method, row in data.items():
+                labels += [f"{method}\nreference", f"{method}\nfast", f"{method}\ncompute bound"]
+                values += [row["reference_per_s"], row["fast_per_s"], row["bound_per_s"]]
+                colours += ["#9e9e9e", "#2ca02c", "#d9d9d9"]
+            _bars(ax, labels, values, colours)
+            ax.set_title("GSAC update, batch 256, one thread")
+            ax.set_ylabel("updates/s")
+        else:
+            labels, values, colours = [], [], []
+            for env_id, row in data.items():
+                for mode, colour in (("serial", "#9e9e9e"), ("cluster-1", "#ff7f0e"),
+                                     ("cluster-2", "#d62728")):
+                    labels.append(f"{env_id}\n{mode}")
+                    values.append(row[mode]["env_steps_per_s"])
+                    colours.append(colour)
+                labels.append(f"{env_id}\n{row['cpus']}-CPU limit")
+                values.append(row["limit_env_steps_per_s"])
+                colours.append("#d9d9d9")
+            _bars(ax, labels, values, colours)
+            ax.set_title("Training throughput (accelerated env)")
+            ax.set_ylabel("env steps/s")
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle(f"make bench on {result['machine']}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,63 @@
+"""The cost of each part of one env step, measured in isolation on one thread, and the
+throughput limit they set on a machine: `cpus / (env step + updates per step x update +
+ensemble step)` env steps/s, the most a cluster can reach when every core is busy with useful
+work and nothing else (no transport, no waiting).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from common.acting import ActingPolicy, EnvLoop
+from common.config import RunConfig
+from common.ensemble import DisagreementEnsemble
+from common.gsac import GSACLearner, to_tensors, transition_columns
+from common.pomdp import PomdpEnv
+from common.replay import ReplayBuffer
+
+
+def _seconds_each(fn, repeats: int) -> float:
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - start) / repeats
+
+
+def measure_costs(cfg: RunConfig, env_steps: int = 400, updates: int = 200) -> dict[str, float]:
+    """Seconds per env step (acting included), per update and per ensemble step for `cfg`."""
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    loop = EnvLoop(PomdpEnv(cfg.env, cfg.pomdp, 0), ActingPolicy.fresh(cfg), cfg)
+    replay = ReplayBuffer(max(env_steps, cfg.sac.batch_size), transition_columns(cfg), 0)
+    rows: list[dict] = []
+
+    def env_step() -> None:
+        transition, _ = loop.step()
+        replay.add(transition)
+        rows.append(transition)
+
+    costs = {"env_step_s": _seconds_each(env_step, env_steps)}
+    loop.env.close()
+    learner = GSACLearner(cfg)
+    costs["update_s"] = _seconds_each(
+        lambda: learner.update(to_tensors(replay.sample(cfg.sac.batch_size)), 0.1), updates)
+    costs["ensemble_step_s"] = 0.0
+    if cfg.ensemble.enabled:
+        ensemble = DisagreementEnsemble(cfg, 0)
+        ensemble.observe({k: np.asarray([r[k] for r in rows], dtype=np.float32) for k in rows[0]})
+        single = {k: np.asarray(v, dtype=np.float32)[None] for k, v in rows[0].items()}
+
+        def ensemble_step() -> None:
+            ensemble.observe(single)
+            ensemble.train_step()
+        costs["ensemble_step_s"] = _seconds_each(ensemble_step, updates)
+    return costs
+
+
+def limit(costs: dict[str, float], updates_per_step: float, cpus: int) -> float:
+    """Env steps/s when `cpus` cores do nothing but env steps, updates and ensemble steps."""
+    per_step = costs["env_step_s"] + updates_per_step * costs["update_s"] + costs["ensemble_step_s"]
+    return cpus / per_step

@@ -1,0 +1,66 @@
+"""CPU time of processes from /proc (Linux), for the per-process CPU shares of a cluster run."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+
+_TICKS_PER_S = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of every thread of `pid`; None if it is gone (or not Linux)."""
+    try:
+        stat = open(f"/proc/{pid}/stat").read()
+    except OSError:
+        return None
+    # the command name (field 2) may hold spaces: the fields we need follow its closing ')'
+    fields = stat[stat.rindex(")") + 2:].split()
+    utime, stime = int(fields[11]), int(fields[12])  # fields 14 and 15 of proc(5)
+    return (utime + stime) / _TICKS_PER_S
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+@dataclass
+class CpuWindow:
+    """CPU seconds each named process spent between `start()` and `stop()`, and its share.
+
+    A process's share is its CPU seconds over the window's wall seconds (1.0 = one full core);
+    the shares of a run add up to at most `usable_cpus()`.
+    """
+
+    pids: dict[str, int]
+    started: dict[str, float] = field(default_factory=dict)
+    stopped: dict[str, float] = field(default_factory=dict)
+    wall: tuple[float, float] | None = None
+
+    def _snapshot(self) -> dict[str, float]:
+        values = {name: cpu_seconds(pid) for name, pid in self.pids.items()}
+        return {name: v for name, v in values.items() if v is not None}
+
+    def start(self) -> None:
+        if not self.started:
+            self.started = self._snapshot()
+            self.wall = (time.monotonic(), 0.0)
+
+    def stop(self) -> None:
+        if self.started and not self.stopped:
+            self.stopped = self._snapshot()
+            self.wall = (self.wall[0], time.monotonic())
+
+    def report(self) -> dict | None:
+        """{"window_s", "cpus", "total_share", "processes": {name: {"cpu_s", "share"}}}."""
+        if not self.stopped or self.wall is None:
+            return None
+        seconds = max(self.wall[1] - self.wall[0], 1e-9)
+        processes = {name: {"cpu_s": round(self.stopped[name] - self.started[name], 3),
+                            "share": round((self.stopped[name] - self.started[name]) / seconds, 3)}
+                     for name in self.stopped if name in self.started}
+        return {"window_s": round(seconds, 3), "cpus": usable_cpus(),
+                "total_share": round(sum(p["share"] for p in processes.values()), 3),
+                "processes": processes}
