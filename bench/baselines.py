@@ -9,9 +9,9 @@ import argparse
 
 import numpy as np
 
-from common.acting import EVAL_SEED_OFFSET, evaluate
+from common import builder
+from common.acting import evaluate
 from common.config import preset
-from common.pomdp import PomdpEnv
 
 
 class FixedPolicy:
@@ -36,8 +36,8 @@ def main() -> None:
     cfg = preset("bagsac", level=args.level, env_id=args.env, seed=args.seed).validate()
     cfg.train.eval_episodes = args.episodes
     for kind in ("zero", "random"):
-        env = PomdpEnv(cfg.env, cfg.pomdp, args.seed + EVAL_SEED_OFFSET)
-        result = evaluate(FixedPolicy(kind, args.seed), env, cfg, args.seed + EVAL_SEED_OFFSET)
+        env = builder.make_eval_env(cfg)
+        result = evaluate(FixedPolicy(kind, args.seed), env, cfg, builder.eval_base_seed(cfg))
         env.close()
         print(f"{kind:6s} {args.env} {args.level}: mean return {result.mean_return:.1f} "
               f"(std {result.std_return:.1f}, collisions {result.collision_rate:.0%}, "

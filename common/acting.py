@@ -17,9 +17,6 @@ from common.networks import SquashedGaussianActor
 from common.pomdp import PomdpEnv
 
 
-EVAL_SEED_OFFSET = 10_000  # eval scenarios: seed + offset + episode, in every mode
-
-
 class ActingPolicy:
     """The actor networks used to act. The serial trainer shares the learner's modules; an actor
     process owns copies and loads the learner's published weights (`load`)."""

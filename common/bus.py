@@ -150,8 +150,13 @@ class Node:
         self._declared.append(self.session.declare_subscriber(key, box.on_sample))
         return box
 
-    def publisher(self, key: str) -> zenoh.Publisher:
-        pub = self.session.declare_publisher(key)
+    def publisher(self, key: str, lossless: bool = False) -> zenoh.Publisher:
+        """A publisher on `key`; `lossless` ones block on a full queue instead of dropping."""
+        if lossless:
+            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                 reliability=zenoh.Reliability.RELIABLE)
+        else:
+            pub = self.session.declare_publisher(key)
         self._declared.append(pub)
         return pub
 

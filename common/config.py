@@ -139,6 +139,9 @@ class ClusterConfig:
     # learner alone on CPU 0, every other service on the other CPUs. Off: on 2 cores it starves
     # the actors whenever the env step costs more than the update (measured in `make bench`).
     pin_learner: bool = False
+    # the learner waits rather than update with a lambda_t computed more than this many env
+    # steps before its own count (ensemble-driven schedules only)
+    max_lambda_lag: int = 64
 
 
 @dataclass
@@ -424,6 +427,7 @@ def validate(cfg: RunConfig) -> None:
     for name in ("actors", "envs_per_actor", "publish_every", "weights_every", "actor_lead"):
         _require(getattr(cl, name) >= 1, f"cluster.{name}", f"must be >= 1, got {getattr(cl, name)!r}")
     _positive(cl.progress_every_s, "cluster.progress_every_s")
+    _require(cl.max_lambda_lag >= 0, "cluster.max_lambda_lag", f"must be >= 0, got {cl.max_lambda_lag!r}")
     _require(0 <= cl.actor_niceness <= 19, "cluster.actor_niceness", "must be in [0, 19]")
     _require(all(c.isalnum() or c in "-_." for c in cfg.run_id), "run_id",
              f"may hold only letters, digits, '-', '_' and '.', got {cfg.run_id!r}")

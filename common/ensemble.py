@@ -17,9 +17,6 @@ from common.networks import BatchedEnsemble
 from common.replay import ReplayBuffer
 
 
-ENSEMBLE_SEED_OFFSET = 2  # members' init seed: run seed + offset, in every mode
-
-
 class DisagreementEnsemble:
     """N forward models f_i(h, a) -> target, one batched module, and their replay."""
 
@@ -59,11 +56,12 @@ class DisagreementEnsemble:
         return u
 
     def train_step(self) -> float | None:
-        """One Adam step, each member on its own uniform minibatch; None until enough data."""
-        batch = self.cfg.ensemble.batch_size
-        if self.replay.size < batch:
+        """One Adam step, each member on its own uniform minibatch (drawn with replacement from
+        whatever the replay holds, so training starts with the first transition, as in
+        Algorithm 1); None only while the replay is empty."""
+        if self.replay.size == 0:
             return None
-        idx = self.replay.sample_index((self.model.members, batch))
+        idx = self.replay.sample_index((self.model.members, self.cfg.ensemble.batch_size))
         x = torch.from_numpy(self.replay.data["input"][idx])
         y = torch.from_numpy(self.replay.data["target"][idx])
         loss = losses.ensemble_loss(self.model(x), y)

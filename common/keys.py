@@ -36,6 +36,11 @@ class Keys:
         return f"{self.prefix}/weights"
 
     @property
+    def eval_snapshots(self) -> str:
+        """The learner's weights at each evaluation step, for the eval actor to score."""
+        return f"{self.prefix}/eval_weights"
+
+    @property
     def lam(self) -> str:
         return f"{self.prefix}/lambda"
 

@@ -31,7 +31,7 @@ def test_training_lowers_error_and_disagreement_is_higher_off_the_data(rng):
     cfg = preset("bagsac").validate()
     ens = DisagreementEnsemble(cfg, seed=0)
     seen = transitions(2000, rng)
-    assert ens.train_step() is None  # not enough data yet
+    assert ens.train_step() is None  # nothing to train on yet
     ens.observe(seen)
     first = ens.train_step()
     for _ in range(300):
@@ -40,3 +40,19 @@ def test_training_lowers_error_and_disagreement_is_higher_off_the_data(rng):
     u_seen = ens.disagreement(seen).mean()
     u_novel = ens.disagreement(transitions(500, rng, scale=4.0)).mean()
     assert u_novel > 3 * u_seen  # disagreement is high off the data: an epistemic signal
+
+
+def test_training_starts_with_the_first_transition(rng):
+    """Algorithm 1 updates f every step: one stored transition is enough for a step."""
+    cfg = preset("bagsac").validate()
+    ens = DisagreementEnsemble(cfg, seed=0)
+    one = transitions(1, rng)
+    ens.observe(one)
+    before = [p.detach().clone() for p in ens.model.parameters()]
+    first = ens.train_step()
+    assert first is not None and ens.updates == 1
+    assert all(not np.array_equal(b.numpy(), p.detach().numpy())
+               for b, p in zip(before, ens.model.parameters()))
+    for _ in range(50):
+        last = ens.train_step()
+    assert last < first  # it fits the one transition it has

@@ -1,9 +1,11 @@
 """The actor service: steps occluded highway-env instances with the alternating-actor protocol
 and publishes column batches of transitions; role `eval` scores the deterministic control
-actor every `train.eval_every` global env steps.
+actor on each of the learner's evaluation snapshots, in order, labelled with the snapshot's
+env step and policy version.
 
-It adopts the newest weights it has received, tags each transition with that policy version,
-and pauses while it is more than `cluster.actor_lead` steps ahead of the learner.
+A train actor starts from the learner's initial weights (the same seed builds the same
+networks), adopts the newest weights it has received, tags each transition with that policy
+version, and pauses while it is more than `cluster.actor_lead` steps ahead of the learner.
 """
 
 from __future__ import annotations
@@ -16,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from common.acting import EVAL_SEED_OFFSET, ActingPolicy, EnvLoop, evaluate
+from common import builder
+from common.acting import EnvLoop, evaluate
 from common.bus import AliveSet
-from common.pomdp import PomdpEnv
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
 from common.telemetry import eval_entities
 
@@ -35,21 +37,23 @@ class ActorService:
                                       "--role", choices=["train", "eval"], default="train"))
         ctx, cfg = self.ctx, self.ctx.cfg
         self.role = ctx.args.role
-        self.policy = ActingPolicy.fresh(cfg)
-        self.weights = ctx.node.inbox(ctx.keys.weights, ctx.schemas.weights, latest_only=True)
-        self.progress_in = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, latest_only=True)
-        self.alive = AliveSet(ctx.session, ctx.keys)
-        index = int(ctx.instance) if ctx.instance.isdigit() else zlib.crc32(ctx.instance.encode()) % 997
+        builder.seed_process(cfg.train.seed, cfg.train.torch_threads)
+        self.policy = builder.make_initial_policy(cfg)
         if self.role == "train":
-            # env seeds of actors stay clear of the eval scenarios (seed + EVAL_SEED_OFFSET + i)
-            base = cfg.train.seed + 2 * EVAL_SEED_OFFSET + 1000 * index
-            self.loops = [EnvLoop(PomdpEnv(cfg.env, cfg.pomdp, base + e), self.policy, cfg)
+            index = int(ctx.instance) if ctx.instance.isdigit() else zlib.crc32(ctx.instance.encode()) % 997
+            builder.seed_actor_noise(cfg, index)
+            self.weights = ctx.node.inbox(ctx.keys.weights, ctx.schemas.weights, latest_only=True)
+            self.progress_in = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress,
+                                              latest_only=True)
+            self.alive = AliveSet(ctx.session, ctx.keys)
+            self.loops = [EnvLoop(builder.make_actor_env(cfg, index, e), self.policy, cfg)
                           for e in range(cfg.cluster.envs_per_actor)]
-            self.tx = ctx.node.publisher(ctx.keys.transitions(ctx.name))
-            self.episode_tx = ctx.node.publisher(ctx.keys.episodes(ctx.name))
+            self.tx = ctx.node.publisher(ctx.keys.transitions(ctx.name), lossless=True)
+            self.episode_tx = ctx.node.publisher(ctx.keys.episodes(ctx.name), lossless=True)
         else:
-            self.eval_env = PomdpEnv(cfg.env, cfg.pomdp, cfg.train.seed + EVAL_SEED_OFFSET)
-            self.eval_tx = ctx.node.publisher(ctx.keys.eval)
+            self.snapshots = ctx.node.inbox(ctx.keys.eval_snapshots, ctx.schemas.weights)
+            self.eval_env = builder.make_eval_env(cfg)
+            self.eval_tx = ctx.node.publisher(ctx.keys.eval, lossless=True)
         ctx.ready()
 
     def counters(self) -> dict[str, Any]:
@@ -152,26 +156,28 @@ class ActorService:
         self.sent += len(rows)
 
     def _run_eval(self) -> None:
+        """Score each evaluation snapshot in the order the learner sent them."""
         ctx, cfg = self.ctx, self.ctx.cfg
         every, total = cfg.train.eval_every, cfg.train.total_steps
-        next_eval, notice = every, time.monotonic()
-        while not ctx.node.stop.is_set() and next_eval <= total:
-            self._poll()
-            if not self.progress or self.progress["env_step"] < next_eval:
-                if self._learner_done():
-                    break
-                notice = self._wait(f"env step {next_eval} on {ctx.keys.progress}", notice)
+        last_label, notice = (total // every) * every, time.monotonic()
+        label = 0
+        while not ctx.node.stop.is_set() and label < last_label:
+            snapshot = self.snapshots.drain(limit=1)
+            if not snapshot:
+                notice = self._wait(f"the snapshot of env step {label + every} on "
+                                    f"{ctx.keys.eval_snapshots}", notice)
                 continue
+            label, version = snapshot[0].scalars["env_step"], snapshot[0].scalars["policy_version"]
+            load_policy_state(self.policy, snapshot[0].arrays, version)
             started = time.monotonic()
-            result = evaluate(self.policy, self.eval_env, cfg, cfg.train.seed + EVAL_SEED_OFFSET)
+            result = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg))
             fields = asdict(result)
             returns = np.asarray(fields.pop("returns"), dtype=np.float64)
             ctx.publish(self.eval_tx, ctx.schemas.eval,
-                        {"env_step": next_eval, "policy_version": self.policy.version,
+                        {"env_step": label, "policy_version": version,
                          "seconds": time.monotonic() - started, **fields}, {"returns": returns})
-            ctx.telemetry.scalars(next_eval, eval_entities(result))
-            ctx.say(f"eval at env step {next_eval}: return {result.mean_return:.1f}, "
-                    f"collisions {result.collision_rate:.0%} (policy v{self.policy.version})")
+            ctx.telemetry.scalars(label, eval_entities(result))
+            ctx.say(f"eval at env step {label}: return {result.mean_return:.1f}, "
+                    f"collisions {result.collision_rate:.0%} (policy v{version})")
             self.evals_done += 1
-            next_eval += every
         self.eval_env.close()

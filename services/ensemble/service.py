@@ -8,8 +8,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from common.ensemble import ENSEMBLE_SEED_OFFSET, DisagreementEnsemble
-from common.guidance import make_schedule
+from common import builder
 from common.service import WAIT_NOTICE_S, ServiceContext
 from common.telemetry import log10_or_nan
 
@@ -20,8 +19,9 @@ class EnsembleService:
         self.last: dict[str, Any] = {}
         self.ctx = ServiceContext("ensemble", argv, __doc__ or "", self.counters)
         ctx, cfg = self.ctx, self.ctx.cfg
-        self.ensemble = DisagreementEnsemble(cfg, cfg.train.seed + ENSEMBLE_SEED_OFFSET)
-        self.schedule = make_schedule(cfg.guidance, cfg.train.total_steps)
+        builder.seed_process(cfg.train.seed, cfg.train.torch_threads)
+        self.ensemble = builder.make_ensemble(cfg)
+        self.schedule = builder.make_schedule(cfg)
         self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions)
         self.lambda_tx = ctx.node.publisher(ctx.keys.lam)
         ctx.ready()

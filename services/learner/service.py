@@ -3,6 +3,13 @@ from the ensemble (adaptive / threshold) or from its own schedule, weights every
 
 Rate control: it performs updates_per_step x (inserted - learning_starts + 1) updates, waits for
 data when it is ahead, and publishes its progress so actors can pause when they are ahead.
+It waits, too, rather than update with a lambda_t older than `cluster.max_lambda_lag` env steps.
+
+Evaluation: at every multiple k of `train.eval_every` it stops inserting at exactly k
+transitions, catches up to the updates due at k, and publishes those weights tagged k on
+`eval_weights`: the eval actor scores exactly the policy the serial trainer would score at k,
+however slow it is.
+
 It writes the run's `metrics.jsonl` (same format as the serial trainer), collecting episode and
 eval records from the actors, and ends the run with a `control` stop once the last
 evaluation is in.
@@ -12,21 +19,37 @@ from __future__ import annotations
 
 import json
 import time
-from collections import Counter
+from collections import Counter, deque
 from typing import Any
 
-import numpy as np
-
+from common import builder
 from common.acting import ActingPolicy
-from common.gsac import GSACLearner, to_tensors, transition_columns
-from common.guidance import make_schedule
-from common.replay import ReplayBuffer
+from common.bus import AliveSet
+from common.gsac import to_tensors
 from common.service import WAIT_NOTICE_S, ServiceContext, policy_state
 from common.telemetry import update_entities
 from common import wire
 
 UPDATES_PER_POLL = 4
 FINAL_EVAL_TIMEOUT_S = 900.0
+EVAL_ACTOR = "actor-eval"  # the eval actor's name on the bus (service actor, instance eval)
+
+
+class LagStats:
+    """Mean and max of a lag measured once per update."""
+
+    def __init__(self) -> None:
+        self.total, self.count, self.max = 0, 0, 0
+
+    def add(self, lag: int) -> None:
+        self.total += lag
+        self.count += 1
+        self.max = max(self.max, lag)
+
+    def report(self) -> dict[str, float] | None:
+        if not self.count:
+            return None
+        return {"mean": self.total / self.count, "max": self.max}
 
 
 class LearnerService:
@@ -39,12 +62,17 @@ class LearnerService:
         self.u: float | None = None
         self.calibration: dict[str, float] = {}
         self.lambda_messages = 0
+        self.lambda_step = 0  # env steps the ensemble had scored for its newest lambda
+        self.lambda_lag = LagStats()
+        self.pending: deque[tuple[str, dict[str, Any]]] = deque()  # received, not yet inserted
         self.ctx = ServiceContext("learner", argv, __doc__ or "", self.counters, send_blueprint=True)
         ctx, cfg = self.ctx, self.ctx.cfg
-        self.learner = GSACLearner(cfg)
+        builder.seed_process(cfg.train.seed, cfg.train.torch_threads)
+        self.learner = builder.make_learner(cfg)
+        self.initial_weights = builder.learner_fingerprint(self.learner)
         self.policy = ActingPolicy(self.learner.policy_modules())
-        self.replay = ReplayBuffer(cfg.sac.buffer_size, transition_columns(cfg), cfg.train.seed)
-        self.schedule = make_schedule(cfg.guidance, cfg.train.total_steps)
+        self.replay = builder.make_replay(cfg)
+        self.schedule = builder.make_schedule(cfg)
         self.lambda_from_ensemble = self.schedule.needs_disagreement
         self.lam = cfg.guidance.lambda_max if self.lambda_from_ensemble else self.schedule(0)
         keys, schemas = ctx.keys, ctx.schemas
@@ -53,8 +81,11 @@ class LearnerService:
         self.episodes = ctx.node.inbox(keys.all_episodes, schemas.episode)
         self.evals = ctx.node.inbox(keys.eval, schemas.eval)
         self.weights_tx = ctx.node.publisher(keys.weights)
+        self.snapshot_tx = ctx.node.publisher(keys.eval_snapshots, lossless=True)
         self.progress_tx = ctx.node.publisher(keys.progress)
+        self.alive = AliveSet(ctx.session, keys)
         self.metrics = ctx.metrics("metrics.jsonl")
+        self.next_snapshot = self._final_eval_step() and cfg.train.eval_every  # 0: no evaluations
         self.last_eval_step = 0
         self.last_eval_return: float | None = None
         self.eval_seconds = 0.0  # the eval actor's time spent evaluating, concurrent with training
@@ -73,6 +104,7 @@ class LearnerService:
         return {"env_steps": self.env_steps, "updates": self.learner.updates,
                 "inserted": dict(self.inserted), "surplus_dropped": self.surplus,
                 "lambda": self.lam, "lambda_messages": self.lambda_messages,
+                "lambda_lag": self.lambda_lag.report(), "initial_weights": self.initial_weights,
                 "policy_lag": self.lag_sum / max(self.lag_count, 1),
                 "idle_s": round(self.idle_s, 1)}
 
@@ -81,28 +113,47 @@ class LearnerService:
         ready = self.env_steps - cfg.sac.learning_starts + 1
         return int(cfg.train.updates_per_step * ready) if ready > 0 else 0
 
-    def _ingest(self) -> None:
+    def _insert_limit(self) -> int:
+        """Rows that may enter the replay now: up to the run's total, and no further than the
+        next evaluation step until its snapshot is out."""
+        room = self.ctx.cfg.train.total_steps - self.env_steps
+        if self.next_snapshot:
+            room = min(room, self.next_snapshot - self.env_steps)
+        return room
+
+    def _insert(self) -> None:
+        """Move received rows into the replay, as far as `_insert_limit` allows."""
         total = self.ctx.cfg.train.total_steps
-        for msg in self.transitions.drain():
-            room = total - self.env_steps
-            batch = msg.arrays
-            n = len(batch["reward"])
+        while self.pending:
+            room = self._insert_limit()
+            if self.env_steps >= total:  # the run has all its steps: the rest is surplus
+                self.surplus += sum(len(b["reward"]) for _, b in self.pending)
+                self.pending.clear()
+                break
             if room <= 0:
-                self.surplus += n
-                continue
+                break
+            sender, batch = self.pending[0]
+            n = len(batch["reward"])
             if n > room:
-                batch = {k: v[:room] for k, v in batch.items()}
-                self.surplus += n - room
-                n = room
+                self.pending[0] = (sender, {k: v[room:] for k, v in batch.items()})
+                batch, n = {k: v[:room] for k, v in batch.items()}, room
+            else:
+                self.pending.popleft()
             self.replay.add_batch(batch)
             if self.first_insert is None:
                 self.first_insert = time.monotonic()
-            self.inserted[msg.sender] += n
+            self.inserted[sender] += n
             lag = self.learner.updates - batch["policy_version"]
             self.lag_sum += float(lag.sum())
             self.lag_count += n
+
+    def _ingest(self) -> None:
+        for msg in self.transitions.drain():
+            self.pending.append((msg.sender, msg.arrays))
+        self._insert()
         for msg in self.lambdas.drain():
             self.lambda_messages += 1
+            self.lambda_step = max(self.lambda_step, msg.scalars["env_step"])
             self.u = msg.scalars["u"]
             if self.lambda_from_ensemble:
                 self.lam = msg.scalars["lambda"]
@@ -126,8 +177,10 @@ class LearnerService:
             self.lam = self.schedule(self.env_steps)
         done_any = False
         for _ in range(UPDATES_PER_POLL):
-            if self.learner.updates >= self.target_updates():
+            if self.learner.updates >= self.target_updates() or self._lambda_too_old():
                 break
+            if self.lambda_from_ensemble:
+                self.lambda_lag.add(self.env_steps - self.lambda_step)
             metrics = self.learner.update(to_tensors(self.replay.sample(cfg.sac.batch_size)), self.lam)
             done_any = True
             if self.learner.updates % cfg.cluster.weights_every == 0:
@@ -136,14 +189,37 @@ class LearnerService:
                 self._log_update(metrics)
         return done_any
 
+    def _lambda_too_old(self) -> bool:
+        """Whether the newest lambda_t is more than `cluster.max_lambda_lag` env steps old."""
+        return (self.lambda_from_ensemble
+                and self.env_steps - self.lambda_step > self.ctx.cfg.cluster.max_lambda_lag)
+
     def _log_update(self, metrics: dict[str, float]) -> None:
         step = self.env_steps
         values = {"lambda": self.lam, "u": self.u, "updates": self.learner.updates,
                   "policy_lag": self.lag_sum / max(self.lag_count, 1), **self.calibration, **metrics}
+        entities = {"guidance/lambda_used": self.lam, "throughput/policy_lag": values["policy_lag"],
+                    **update_entities(metrics)}
+        if self.lambda_from_ensemble:
+            values["lambda_lag"] = entities["throughput/lambda_lag"] = self.env_steps - self.lambda_step
         self.metrics.write("step", step, **values)
-        self.ctx.telemetry.scalars(step, {"guidance/lambda_used": self.lam,
-                                          "throughput/policy_lag": values["policy_lag"],
-                                          **update_entities(metrics)})
+        self.ctx.telemetry.scalars(step, entities)
+
+    def _publish_snapshot(self) -> bool:
+        """At an evaluation step with its updates done, send those weights to the eval actor."""
+        cfg = self.ctx.cfg
+        if not (self.next_snapshot and self.env_steps == self.next_snapshot
+                and self.learner.updates >= self.target_updates()):
+            return False
+        if EVAL_ACTOR not in self.alive.names:
+            return False  # the status line says that the run waits for the eval actor
+        arrays = {k: v.detach().numpy() for k, v in policy_state(self.policy).items()}
+        self.ctx.publish(self.snapshot_tx, self.ctx.schemas.weights,
+                         {"policy_version": self.learner.updates, "env_step": self.env_steps}, arrays)
+        following = self.next_snapshot + cfg.train.eval_every
+        self.next_snapshot = following if following <= self._final_eval_step() else 0
+        self._insert()
+        return True
 
     def _publish_weights(self) -> None:
         arrays = {k: v.detach().numpy() for k, v in policy_state(self.policy).items()}
@@ -184,7 +260,7 @@ class LearnerService:
         try:
             while not ctx.node.stop.is_set():
                 self._ingest()
-                busy = self._update()
+                busy = self._update() | self._publish_snapshot()
                 now = time.monotonic()
                 if now - last_progress >= cfg.cluster.progress_every_s:
                     self._publish_progress(done=self.finished_at is not None)
@@ -216,7 +292,13 @@ class LearnerService:
         if not self.inserted:
             waiting = f" | waiting for transitions on {self.ctx.keys.all_transitions}"
         elif self.lambda_from_ensemble and self.lambda_messages == 0:
-            waiting = f" | no lambda yet on {self.ctx.keys.lam}: using lambda_max"
+            waiting = f" | no lambda yet on {self.ctx.keys.lam}"
+        elif self._lambda_too_old():
+            waiting = (f" | waiting for a lambda newer than {self.env_steps - cfg.cluster.max_lambda_lag}"
+                       f" env steps (newest: {self.lambda_step})")
+        elif self.next_snapshot and self.env_steps == self.next_snapshot \
+                and EVAL_ACTOR not in self.alive.names:
+            waiting = f" | waiting for {EVAL_ACTOR} to evaluate env step {self.next_snapshot}"
         self.ctx.say(f"env {self.env_steps}/{cfg.train.total_steps} | upd {self.learner.updates} | "
                      f"{self.rates[0]:.0f} env/s {self.rates[1]:.0f} upd/s | lambda {self.lam:.3f}"
                      f"{waiting}")
@@ -234,6 +316,9 @@ class LearnerService:
                    "last_eval_return": self.last_eval_return,
                    "eval_seconds": self.eval_seconds,
                    "policy_lag": self.lag_sum / max(self.lag_count, 1),
+                   "lambda_lag": self.lambda_lag.report(),
+                   "max_lambda_lag": ctx.cfg.cluster.max_lambda_lag,
+                   "initial_weights": self.initial_weights,
                    "learner_idle_fraction": self.idle_s / training,
                    "dropped_payloads": dict(ctx.node.drops.counts),
                    "surplus_transitions": self.surplus, "run_dir": str(ctx.run_dir)}

@@ -14,23 +14,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from common.acting import EVAL_SEED_OFFSET, ActingPolicy, EnvLoop, EvalResult, evaluate
+from common import builder
+from common.acting import ActingPolicy, EnvLoop, EvalResult, evaluate
 from common.config import RunConfig
-from common.ensemble import ENSEMBLE_SEED_OFFSET, DisagreementEnsemble
-from common.gsac import GSACLearner, to_tensors, transition_columns
-from common.guidance import make_schedule
+from common.gsac import to_tensors
 from common.metrics import MetricsWriter
-from common.pomdp import PomdpEnv
-from common.replay import ReplayBuffer
 from common.telemetry import Telemetry, eval_entities, log10_or_nan, update_entities
-
-
-def seed_everything(seed: int, threads: int) -> None:
-    torch.manual_seed(seed)
-    np.random.seed(seed)
-    torch.set_num_threads(threads)
 
 
 def write_config(run_dir: Path, cfg: RunConfig) -> None:
@@ -44,18 +34,18 @@ class SerialTrainer:
     def __init__(self, cfg: RunConfig, live_url: str | None = None, quiet: bool = False):
         self.cfg = cfg.validate()
         tr = cfg.train
-        seed_everything(tr.seed, tr.torch_threads)
+        builder.seed_process(tr.seed, tr.torch_threads)
         self.run_dir = Path(cfg.runs_dir) / cfg.run_id
         write_config(self.run_dir, cfg)
         self.quiet = quiet
-        self.learner = GSACLearner(cfg)
+        self.learner = builder.make_learner(cfg)
+        self.initial_weights = builder.learner_fingerprint(self.learner)
         self.policy = ActingPolicy(self.learner.policy_modules())
-        self.loop = EnvLoop(PomdpEnv(cfg.env, cfg.pomdp, tr.seed), self.policy, cfg)
-        self.eval_env = PomdpEnv(cfg.env, cfg.pomdp, tr.seed + EVAL_SEED_OFFSET)
-        self.replay = ReplayBuffer(cfg.sac.buffer_size, transition_columns(cfg), tr.seed)
-        self.ensemble = (DisagreementEnsemble(cfg, tr.seed + ENSEMBLE_SEED_OFFSET)
-                         if cfg.ensemble.enabled else None)
-        self.schedule = make_schedule(cfg.guidance, tr.total_steps)
+        self.loop = EnvLoop(builder.make_actor_env(cfg), self.policy, cfg)
+        self.eval_env = builder.make_eval_env(cfg)
+        self.replay = builder.make_replay(cfg)
+        self.ensemble = builder.make_ensemble(cfg)
+        self.schedule = builder.make_schedule(cfg)
         self.metrics = MetricsWriter(self.run_dir / "metrics.jsonl")
         self.telemetry = Telemetry(self.run_dir, "serial", cfg.run_id, send_blueprint=True,
                                    live_url=live_url)
@@ -102,9 +92,10 @@ class SerialTrainer:
                                            "returns/crashed": float(finished.crashed)})
             if tr.eval_episodes and (t + 1) % tr.eval_every == 0:
                 eval_start = time.monotonic()
-                last_eval = evaluate(self.policy, self.eval_env, cfg, tr.seed + EVAL_SEED_OFFSET)
+                last_eval = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg))
                 eval_seconds += time.monotonic() - eval_start
-                self.metrics.write("eval", t + 1, **asdict(last_eval))
+                self.metrics.write("eval", t + 1, policy_version=self.learner.updates,
+                                   **asdict(last_eval))
                 self.telemetry.scalars(t + 1, eval_entities(last_eval))
             if (t + 1) % tr.progress_every == 0 or t + 1 == tr.total_steps:
                 train_seconds = max(time.monotonic() - start - eval_seconds, 1e-9)
@@ -122,6 +113,7 @@ class SerialTrainer:
             "train_seconds": train_seconds, "eval_seconds": eval_seconds,
             "last_eval_return": last_eval.mean_return if last_eval else None,
             "calibration": self.schedule.calibration(),
+            "initial_weights": self.initial_weights,
             "run_dir": str(self.run_dir),
         }
         self.metrics.write("summary", tr.total_steps, **summary)
