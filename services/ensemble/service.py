@@ -34,7 +34,7 @@ class EnsembleService:
         u_batch = self.ensemble.observe(arrays)
         for u in u_batch:
             if self.env_step >= cfg.train.total_steps:
-                return
+                break  # the surplus of the run is not scored; the last lambda still goes out
             u = float(u)
             lam = self.schedule(self.env_step, u)
             calib = self.schedule.calibration()
