@@ -21,6 +21,7 @@ import numpy as np
 from common import builder
 from common.acting import EnvLoop, evaluate
 from common.bus import AliveSet
+from common.rate import UpdateRatio
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
 from common.telemetry import eval_entities
 
@@ -37,6 +38,7 @@ class ActorService:
                                       "--role", choices=["train", "eval"], default="train"))
         ctx, cfg = self.ctx, self.ctx.cfg
         self.role = ctx.args.role
+        self.rate = UpdateRatio.of(cfg)
         builder.seed_process(cfg.train.seed, cfg.train.torch_threads)
         self.policy = builder.make_initial_policy(cfg)
         if self.role == "train":
@@ -91,10 +93,8 @@ class ActorService:
         """Rate control: in-flight steps or the learner's unconsumed backlog exceed the lead."""
         cfg = self.ctx.cfg
         lead = cfg.cluster.actor_lead
-        acked = self._acked()
-        consumed = cfg.sac.learning_starts + self.progress["updates"] / cfg.train.updates_per_step
-        backlog = self.progress["env_step"] - consumed
-        return self.sent - acked > lead or backlog > lead
+        backlog = self.rate.backlog(self.progress["env_step"], self.progress["updates"])
+        return self.sent - self._acked() > lead or backlog > lead
 
     def run(self) -> None:
         os.nice(self.ctx.cfg.cluster.actor_niceness)

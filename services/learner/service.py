@@ -1,8 +1,9 @@
 """The learner service: replay fed from `transitions/*`, the GSAC updates of the core, lambda_t
 from the ensemble (adaptive / threshold) or from its own schedule, weights every P updates.
 
-Rate control: it performs updates_per_step x (inserted - learning_starts + 1) updates, waits for
-data when it is ahead, and publishes its progress so actors can pause when they are ahead.
+Rate control (`common/rate.py`): it performs updates_per_step x (inserted - learning_starts + 1)
+updates, waits for data when it is ahead, and publishes its progress so actors can pause when
+they are ahead.
 It waits, too, rather than update with a lambda_t older than `cluster.max_lambda_lag` env steps.
 
 Evaluation: at every multiple k of `train.eval_every` it stops inserting at exactly k
@@ -26,6 +27,7 @@ from common import builder
 from common.acting import ActingPolicy
 from common.bus import AliveSet
 from common.gsac import to_tensors
+from common.rate import UpdateRatio
 from common.service import WAIT_NOTICE_S, ServiceContext, policy_state
 from common.telemetry import update_entities
 from common import wire
@@ -73,6 +75,7 @@ class LearnerService:
         self.policy = ActingPolicy(self.learner.policy_modules())
         self.replay = builder.make_replay(cfg)
         self.schedule = builder.make_schedule(cfg)
+        self.rate = UpdateRatio.of(cfg)
         self.lambda_from_ensemble = self.schedule.needs_disagreement
         self.lam = cfg.guidance.lambda_max if self.lambda_from_ensemble else self.schedule(0)
         keys, schemas = ctx.keys, ctx.schemas
@@ -109,9 +112,7 @@ class LearnerService:
                 "idle_s": round(self.idle_s, 1)}
 
     def target_updates(self) -> int:
-        cfg = self.ctx.cfg
-        ready = self.env_steps - cfg.sac.learning_starts + 1
-        return int(cfg.train.updates_per_step * ready) if ready > 0 else 0
+        return self.rate.target_updates(self.env_steps)
 
     def _insert_limit(self) -> int:
         """Rows that may enter the replay now: up to the run's total, and no further than the
@@ -311,8 +312,7 @@ class LearnerService:
                    "train_seconds": training,
                    "env_steps_per_s": self.env_steps / training,
                    "updates_per_s": self.learner.updates / training,
-                   "updates_per_env_step": self.learner.updates / max(
-                       self.env_steps - ctx.cfg.sac.learning_starts + 1, 1),
+                   "updates_per_env_step": self.rate.ratio(self.env_steps, self.learner.updates),
                    "last_eval_return": self.last_eval_return,
                    "eval_seconds": self.eval_seconds,
                    "policy_lag": self.lag_sum / max(self.lag_count, 1),

@@ -20,6 +20,7 @@ from common.acting import ActingPolicy, EnvLoop, EvalResult, evaluate
 from common.config import RunConfig
 from common.gsac import to_tensors
 from common.metrics import MetricsWriter
+from common.rate import UpdateRatio
 from common.telemetry import Telemetry, eval_entities, log10_or_nan, update_entities
 
 
@@ -58,7 +59,8 @@ class SerialTrainer:
 
     def run(self) -> dict[str, Any]:
         cfg, tr = self.cfg, self.cfg.train
-        update_debt, last_episode, last_eval = 0.0, None, None
+        last_episode, last_eval = None, None
+        rate = UpdateRatio.of(cfg)
         episodes = 0
         eval_seconds, start = 0.0, time.monotonic()
         for t in range(tr.total_steps):
@@ -68,12 +70,9 @@ class SerialTrainer:
             lam = self.schedule(t, u)
 
             step_losses: dict[str, float] = {}
-            if self.replay.size >= cfg.sac.learning_starts:
-                update_debt += tr.updates_per_step
-                while update_debt >= 1.0:
-                    batch = to_tensors(self.replay.sample(cfg.sac.batch_size))
-                    step_losses = self.learner.update(batch, lam)
-                    update_debt -= 1.0
+            while self.learner.updates < rate.target_updates(t + 1):
+                batch = to_tensors(self.replay.sample(cfg.sac.batch_size))
+                step_losses = self.learner.update(batch, lam)
             ensemble_loss = self.ensemble.train_step() if self.ensemble is not None else None
 
             step_values: dict[str, Any] = {"lambda": lam, "u": u, "updates": self.learner.updates,
@@ -107,8 +106,7 @@ class SerialTrainer:
             "updates": self.learner.updates, "episodes": episodes,
             "env_steps_per_s": tr.total_steps / train_seconds,
             "updates_per_s": self.learner.updates / train_seconds,
-            "updates_per_env_step": self.learner.updates / max(
-                tr.total_steps - cfg.sac.learning_starts + 1, 1),
+            "updates_per_env_step": rate.ratio(tr.total_steps, self.learner.updates),
             "wall_seconds": time.monotonic() - start,
             "train_seconds": train_seconds, "eval_seconds": eval_seconds,
             "last_eval_return": last_eval.mean_return if last_eval else None,
