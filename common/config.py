@@ -142,6 +142,8 @@ class ClusterConfig:
     # the learner waits rather than update with a lambda_t computed more than this many env
     # steps before its own count (ensemble-driven schedules only)
     max_lambda_lag: int = 64
+    stall_timeout_s: float = 300.0  # the run fails when no env step or update happens this long
+    lambda_timeout_s: float = 60.0  # ... or when lambda_t stops arriving while expected
 
 
 @dataclass
@@ -427,6 +429,8 @@ def validate(cfg: RunConfig) -> None:
     for name in ("actors", "envs_per_actor", "publish_every", "weights_every", "actor_lead"):
         _require(getattr(cl, name) >= 1, f"cluster.{name}", f"must be >= 1, got {getattr(cl, name)!r}")
     _positive(cl.progress_every_s, "cluster.progress_every_s")
+    _positive(cl.stall_timeout_s, "cluster.stall_timeout_s")
+    _positive(cl.lambda_timeout_s, "cluster.lambda_timeout_s")
     _require(cl.max_lambda_lag >= 0, "cluster.max_lambda_lag", f"must be >= 0, got {cl.max_lambda_lag!r}")
     _require(0 <= cl.actor_niceness <= 19, "cluster.actor_niceness", "must be in [0, 19]")
     _require(all(c.isalnum() or c in "-_." for c in cfg.run_id), "run_id",

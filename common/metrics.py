@@ -23,22 +23,28 @@ def _clean(value: Any) -> Any:
     return value
 
 
+FLUSH_EVERY_S = 2.0
+
+
 class MetricsWriter:
-    """Appends records to `path`; flushes on every non-step record and on close."""
+    """Appends records to `path`; flushes on every non-step record, every FLUSH_EVERY_S
+    seconds and on close, so a killed process loses at most a few seconds of step records."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.file = self.path.open("a", encoding="utf-8")
-        self.start = time.monotonic()
+        self.start = self.flushed = time.monotonic()
 
     def write(self, kind: str, env_step: int, **values: Any) -> None:
         record = {"kind": kind, "env_step": int(env_step),
                   "wall": round(time.monotonic() - self.start, 3)}
         record.update({k: _clean(v) for k, v in values.items()})
         self.file.write(json.dumps(record) + "\n")
-        if kind != "step":
+        now = time.monotonic()
+        if kind != "step" or now - self.flushed > FLUSH_EVERY_S:
             self.file.flush()
+            self.flushed = now
 
     def close(self) -> None:
         if not self.file.closed:

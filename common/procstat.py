@@ -30,18 +30,20 @@ def usable_cpus() -> int:
 class CpuWindow:
     """CPU seconds each named process spent between `start()` and `stop()`, and its share.
 
-    A process's share is its CPU seconds over the window's wall seconds (1.0 = one full core);
-    the shares of a run add up to at most `usable_cpus()`.
+    `processes` maps a name to anything with a `.pid` (a Popen), read at each snapshot: a
+    process restarted inside the window (another pid) is left out of the report. A process's
+    share is its CPU seconds over the window's wall seconds (1.0 = one full core); the shares
+    of a run add up to at most `usable_cpus()`.
     """
 
-    pids: dict[str, int]
-    started: dict[str, float] = field(default_factory=dict)
-    stopped: dict[str, float] = field(default_factory=dict)
+    processes: dict
+    started: dict[str, tuple[int, float]] = field(default_factory=dict)
+    stopped: dict[str, tuple[int, float]] = field(default_factory=dict)
     wall: tuple[float, float] | None = None
 
-    def _snapshot(self) -> dict[str, float]:
-        values = {name: cpu_seconds(pid) for name, pid in self.pids.items()}
-        return {name: v for name, v in values.items() if v is not None}
+    def _snapshot(self) -> dict[str, tuple[int, float]]:
+        values = {name: (p.pid, cpu_seconds(p.pid)) for name, p in list(self.processes.items())}
+        return {name: v for name, v in values.items() if v[1] is not None}
 
     def start(self) -> None:
         if not self.started:
@@ -58,9 +60,11 @@ class CpuWindow:
         if not self.stopped or self.wall is None:
             return None
         seconds = max(self.wall[1] - self.wall[0], 1e-9)
-        processes = {name: {"cpu_s": round(self.stopped[name] - self.started[name], 3),
-                            "share": round((self.stopped[name] - self.started[name]) / seconds, 3)}
-                     for name in self.stopped if name in self.started}
+        processes = {}
+        for name, (pid, cpu) in self.stopped.items():
+            if name in self.started and self.started[name][0] == pid:
+                used = cpu - self.started[name][1]
+                processes[name] = {"cpu_s": round(used, 3), "share": round(used / seconds, 3)}
         return {"window_s": round(seconds, 3), "cpus": usable_cpus(),
                 "total_share": round(sum(p["share"] for p in processes.values()), 3),
                 "processes": processes}

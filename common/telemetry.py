@@ -8,6 +8,7 @@ Scalars are logged on the `env_step` timeline under a fixed set of entity paths 
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import rerun as rr
@@ -49,12 +50,25 @@ def log10_or_nan(x: float) -> float:
     return math.log10(x) if x > 0 else float("nan")
 
 
+def free_path(run_dir: Path, process: str) -> Path:
+    """`<process>.rrd`, or `<process>.<n>.rrd` when a restarted process finds its file taken
+    (the earlier file keeps the earlier part of the run; the viewer merges them all)."""
+    path, n = run_dir / f"{process}.rrd", 0
+    while path.exists():
+        n += 1
+        path = run_dir / f"{process}.{n}.rrd"
+    return path
+
+
+FLUSH_EVERY_S = 2.0  # a process killed with -9 loses at most this much telemetry
+
+
 class Telemetry:
     """One process's rerun recording file; optionally also streamed to a live viewer."""
 
     def __init__(self, run_dir: Path, process: str, recording_id: str, send_blueprint: bool,
                  live_url: str | None = None):
-        self.path = Path(run_dir) / f"{process}.rrd"
+        self.path = free_path(Path(run_dir), process)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         self.rec.set_log_time_enabled(False)
@@ -64,6 +78,7 @@ class Telemetry:
         self.rec.set_sinks(*sinks)
         if send_blueprint:
             self.rec.send_blueprint(blueprint())
+        self.flushed = time.monotonic()
 
     def scalars(self, env_step: int, values: dict[str, float]) -> None:
         """Log each `entity: value` at `env_step`; non-finite values are skipped."""
@@ -71,6 +86,10 @@ class Telemetry:
         for entity, value in values.items():
             if value is not None and math.isfinite(value):
                 self.rec.log(entity, rr.Scalars(float(value)))
+        now = time.monotonic()
+        if now - self.flushed > FLUSH_EVERY_S:
+            self.rec.flush(timeout_sec=0.0)  # start writing what is batched, without waiting
+            self.flushed = now
 
     def close(self) -> None:
         self.rec.flush()

@@ -22,7 +22,7 @@ def test_window_shares_tell_a_busy_process_from_a_sleeping_one():
     idle = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
         time.sleep(0.5)  # past interpreter start-up
-        window = CpuWindow({"busy": busy.pid, "idle": idle.pid})
+        window = CpuWindow({"busy": busy, "idle": idle})
         assert window.report() is None  # not stopped yet
         window.start()
         time.sleep(1.5)

@@ -68,6 +68,9 @@ class ActorService:
             if msg.scalars["policy_version"] > self.policy.version:
                 load_policy_state(self.policy, msg.arrays, msg.scalars["policy_version"])
         for msg in self.progress_in.drain():
+            if self.progress is None and self.sent == 0:
+                # a restarted actor: what the learner took from this name before counts as sent
+                self.sent = msg.scalars["inserted"].get(self.ctx.name, 0)
             self.progress = msg.scalars
 
     def _learner_done(self) -> bool:

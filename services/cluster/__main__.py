@@ -27,6 +27,7 @@ from common.cli import add_config_arguments, parse_config
 from common.config import RunConfig, from_dict
 from common.keys import Keys
 from common.procstat import CpuWindow
+from services.cluster.supervisor import Supervisor, wait_all
 
 CURRENT = ".current"  # runs/.current holds the id of the newest cluster run
 STOP_GRACE_S = 20.0
@@ -97,6 +98,17 @@ class Monitor:
         return " | ".join(parts)
 
 
+RESTARTABLE = ("router", "ensemble-", "actor-")  # the learner owns the run: it is resumed instead
+
+
+class Interrupted(Exception):
+    """SIGINT, SIGTERM or SIGHUP reached the launcher."""
+
+
+def _raise_interrupted(signum: int, _frame: Any) -> None:
+    raise Interrupted(signal.Signals(signum).name)
+
+
 def up(args: argparse.Namespace, cfg: RunConfig) -> int:
     if args.actors is not None:
         cfg.cluster.actors = args.actors
@@ -107,60 +119,86 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
     config_path.write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
     (Path(cfg.runs_dir) / CURRENT).write_text(cfg.run_id + "\n")
     endpoint = f"tcp/127.0.0.1:{args.port}"
-    procs: dict[str, subprocess.Popen] = {}
-
-    def start(name: str, argv: list[str]) -> None:
-        log = (run_dir / "logs" / f"{name}.log").open("w")
-        procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
-                                       env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                                       start_new_session=True)
-
-    start("router", [sys.executable, "-m", "services.router", "--listen", endpoint])
-    (run_dir / "pids.json").write_text(json.dumps({"router": procs["router"].pid}))
-    session = open_session([endpoint], timeout_s=30.0)
-    commands = service_commands(cfg, config_path, endpoint, args.live)
-    for name, argv in commands.items():
-        start(name, argv)
-    (run_dir / "pids.json").write_text(json.dumps({n: p.pid for n, p in procs.items()}))
-    print(f"run {cfg.run_id}: {cfg.method} / {cfg.pomdp.level} / {cfg.env.env_id}, "
-          f"{cfg.cluster.actors} actors, {cfg.train.total_steps} steps; logs in {run_dir / 'logs'}",
-          flush=True)
-    cpu = CpuWindow({n: p.pid for n, p in procs.items()})
-    monitor = Monitor(session, Keys(cfg.run_id), wire.Schemas(cfg, {}), cpu)
-    names = list(commands)
-    start_t = time.monotonic()
-    reported: set[str] = set()
-    interrupted = False
+    children = Supervisor(run_dir / "logs", lambda name: name.startswith(RESTARTABLE))
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _raise_interrupted)
+    session, interrupted, lost = None, None, []
+    cpu = CpuWindow(children.procs)
     try:
-        while procs["learner-0"].poll() is None:
+        children.start("router", [sys.executable, "-m", "services.router", "--listen", endpoint])
+        _write_pids(run_dir, children)
+        session = open_session([endpoint], timeout_s=30.0)
+        commands = service_commands(cfg, config_path, endpoint, args.live)
+        for name, argv in commands.items():
+            children.start(name, argv)
+        _write_pids(run_dir, children)
+        print(f"run {cfg.run_id}: {cfg.method} / {cfg.pomdp.level} / {cfg.env.env_id}, "
+              f"{cfg.cluster.actors} actors, {cfg.train.total_steps} steps; logs in {run_dir / 'logs'}",
+              flush=True)
+        cpu.processes = children.procs
+        monitor = Monitor(session, Keys(cfg.run_id), wire.Schemas(cfg, {}), cpu)
+        names = list(commands)
+        start_t = time.monotonic()
+        reported: set[str] = set()
+        while children.children["learner-0"].proc.poll() is None:
             time.sleep(args.refresh)
             print(monitor.line(cfg, names, time.monotonic() - start_t), flush=True)
-            for name, proc in procs.items():
-                if proc.poll() not in (None, 0) and name not in reported:
-                    reported.add(name)
-                    print(f"{name} exited with code {proc.returncode}; see {run_dir / 'logs' / name}.log",
-                          flush=True)
-    except KeyboardInterrupt:
-        interrupted = True
-        print("interrupted: stopping the run", flush=True)
-    stop_processes(session, cfg, procs, "make up finished" if not interrupted else "interrupted")
-    session.close()
+            restarted = len(children.history)
+            lost = [n for n in children.revive(lambda text: print(text, flush=True))
+                    if n != "learner-0"]
+            if len(children.history) > restarted:
+                _write_pids(run_dir, children)
+                cpu.processes = children.procs
+            for name in set(lost) - reported:
+                reported.add(name)
+                print(f"{name} is down for good (exit code {children.children[name].proc.returncode}); "
+                      f"see {run_dir / 'logs' / name}.log", flush=True)
+    except Interrupted as exc:
+        interrupted = str(exc)
+        print(f"{interrupted}: stopping the run", flush=True)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)  # let the children go down in order
+        stop_processes(session, cfg, children.procs, interrupted or "make up finished")
+        if session is not None:
+            session.close()
+    return _report(run_dir, cfg, children, cpu, interrupted)
+
+
+def _write_pids(run_dir: Path, children: Supervisor) -> None:
+    (run_dir / "pids.json").write_text(json.dumps({n: p.pid for n, p in children.procs.items()}))
+
+
+def _report(run_dir: Path, cfg: RunConfig, children: Supervisor, cpu: CpuWindow,
+            interrupted: str | None) -> int:
+    """Complete summary.json (CPU shares, restarts; a failure when the learner left none) and
+    print the outcome; the launcher's exit status: 0 only for a run that is done."""
     summary_path = run_dir / "summary.json"
-    if summary_path.exists():
+    learner = children.children.get("learner-0")
+    if summary_path.exists() and not interrupted:
         summary = json.loads(summary_path.read_text())
-        summary["cpu"] = cpu.report()
-        summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    else:
+        why = (f"interrupted by {interrupted}" if interrupted
+               else f"the learner exited with code {learner.proc.returncode if learner else '?'} "
+                    f"and no summary (see {run_dir / 'logs' / 'learner-0.log'})")
+        summary = {"run_id": cfg.run_id, "method": cfg.method, "status": "failed", "reason": why}
+    summary["cpu"] = cpu.report()
+    summary["restarts"] = children.history
+    summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    if summary["status"] != "done":
+        print(f"run {cfg.run_id} FAILED: {summary['reason']}", flush=True)
+    else:
         print(f"done: {summary['env_steps']} env steps, {summary['updates']} updates in "
               f"{summary['wall_seconds']:.0f}s ({summary['env_steps_per_s']:.1f} env/s, "
-              f"{summary['updates_per_s']:.1f} upd/s), last eval return "
-              f"{_one_decimal(summary['last_eval_return'])}, policy lag "
-              f"{summary['policy_lag']:.1f} updates")
+              f"{summary['updates_per_s']:.1f} upd/s, eval {summary['eval_seconds']:.0f}s), "
+              f"last eval return {_one_decimal(summary['last_eval_return'])}, policy lag "
+              f"{summary['policy_lag']:.1f} updates, {len(children.history)} restarts")
         if summary["cpu"]:
             shares = ", ".join(f"{n} {p['share']:.2f}" for n, p in summary["cpu"]["processes"].items())
             print(f"CPU (cores busy while training, of {summary['cpu']['cpus']}): "
                   f"{summary['cpu']['total_share']:.2f} total; {shares}")
     print(f"recording: rerun {run_dir}/*.rrd   (or: make view)")
-    return 0 if summary_path.exists() and not interrupted else 1
+    return 0 if summary["status"] == "done" else 1
 
 
 def _one_decimal(x: float | None) -> str:
@@ -179,7 +217,7 @@ def stop_processes(session: zenoh.Session | None, cfg: RunConfig,
     if session is not None:
         send_stop(session, cfg.run_id, reason)
     wait_all(services.values(), STOP_GRACE_S)
-    for proc in list(services.values()) + [procs["router"]]:
+    for proc in list(services.values()) + [p for n, p in procs.items() if n == "router"]:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
     wait_all(procs.values(), 10.0)
@@ -187,15 +225,6 @@ def stop_processes(session: zenoh.Session | None, cfg: RunConfig,
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-
-
-def wait_all(procs: Any, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    for proc in procs:
-        try:
-            proc.wait(timeout=max(deadline - time.monotonic(), 0.01))
-        except subprocess.TimeoutExpired:
-            pass
 
 
 def current_run(runs_dir: Path) -> tuple[RunConfig, dict[str, int]] | None:

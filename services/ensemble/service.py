@@ -1,6 +1,10 @@
 """The ensemble service: scores every incoming transition with the disagreement u_t of the N
 forward models (paper Eq. 4), trains them on its own replay (one step per transition, as in
 Algorithm 1), calibrates over the warmup and publishes lambda_t with u_t, u_lo, u_hi.
+
+Its count of scored transitions is the run's env-step count (the learner bounds the lag between
+the two). An ensemble (re)started mid-run joins at the learner's count; with no calibration
+of its own it then calibrates over a fresh warmup of W steps from there.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from common.telemetry import log10_or_nan
 class EnsembleService:
     def __init__(self, argv: list[str] | None = None):
         self.env_step = 0
+        self.warmup_origin = 0  # where this process's warmup started (0, or where it joined)
+        self.joined = False
         self.last: dict[str, Any] = {}
         self.ctx = ServiceContext("ensemble", argv, __doc__ or "", self.counters)
         ctx, cfg = self.ctx, self.ctx.cfg
@@ -23,6 +29,7 @@ class EnsembleService:
         self.ensemble = builder.make_ensemble(cfg)
         self.schedule = builder.make_schedule(cfg)
         self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions)
+        self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, latest_only=True)
         self.lambda_tx = ctx.node.publisher(ctx.keys.lam)
         ctx.ready()
 
@@ -36,7 +43,7 @@ class EnsembleService:
             if self.env_step >= cfg.train.total_steps:
                 break  # the surplus of the run is not scored; the last lambda still goes out
             u = float(u)
-            lam = self.schedule(self.env_step, u)
+            lam = self.schedule(self.env_step - self.warmup_origin, u)
             calib = self.schedule.calibration()
             self.ensemble.train_step()
             scalars = {"guidance/lambda": lam, "disagreement/log10_u": log10_or_nan(u)}
@@ -49,18 +56,41 @@ class EnsembleService:
         ctx.publish(self.lambda_tx, ctx.schemas.lam, {
             "env_step": self.env_step, "calibrated": calibrated, **self.last})
 
+    def _join(self) -> bool:
+        """Take the learner's env-step count before scoring anything; False until it is known."""
+        progress = self.progress.drain()
+        if not progress:
+            return False
+        learner_steps = progress[-1].scalars["env_step"]
+        if learner_steps > self.env_step + self.ctx.cfg.cluster.max_lambda_lag:  # a late joiner
+            self.ctx.say(f"joining the run at env step {learner_steps} (had {self.env_step})")
+            self.env_step = learner_steps
+            if not self.schedule.calibration():
+                self.warmup_origin = learner_steps
+        self.joined = True
+        return True
+
     def run(self) -> None:
         ctx = self.ctx
         notice = time.monotonic()
         try:
             while not ctx.node.stop.is_set():
+                if not self.joined and not self._join():
+                    notice = self._idle(notice, f"the learner's progress on {ctx.keys.progress}")
+                    continue
                 messages = self.transitions.drain(limit=4)
                 for msg in messages:
                     self._score(msg.arrays)
-                if not messages:
+                if not messages and self.env_step == 0:
+                    notice = self._idle(notice, f"transitions on {ctx.keys.all_transitions}")
+                elif not messages:
                     time.sleep(0.002)
-                    if self.env_step == 0 and time.monotonic() - notice > WAIT_NOTICE_S:
-                        ctx.say(f"waiting for transitions on {ctx.keys.all_transitions}")
-                        notice = time.monotonic()
         finally:
             ctx.close()
+
+    def _idle(self, notice: float, what: str) -> float:
+        time.sleep(0.002)
+        if time.monotonic() - notice > WAIT_NOTICE_S:
+            self.ctx.say(f"waiting for {what}")
+            return time.monotonic()
+        return notice

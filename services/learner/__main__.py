@@ -3,4 +3,4 @@
 from services.learner.service import LearnerService
 
 if __name__ == "__main__":
-    LearnerService().run()
+    raise SystemExit(LearnerService().run())

@@ -26,6 +26,7 @@ from typing import Any
 from common import builder
 from common.acting import ActingPolicy
 from common.bus import AliveSet
+from common.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
 from common.gsac import to_tensors
 from common.rate import UpdateRatio
 from common.service import WAIT_NOTICE_S, ServiceContext, policy_state
@@ -76,6 +77,8 @@ class LearnerService:
         self.replay = builder.make_replay(cfg)
         self.schedule = builder.make_schedule(cfg)
         self.rate = UpdateRatio.of(cfg)
+        self.watchdog = Watchdog(cfg.cluster.stall_timeout_s, cfg.cluster.lambda_timeout_s,
+                                 expects_lambda=cfg.ensemble.enabled)
         self.lambda_from_ensemble = self.schedule.needs_disagreement
         self.lam = cfg.guidance.lambda_max if self.lambda_from_ensemble else self.schedule(0)
         keys, schemas = ctx.keys, ctx.schemas
@@ -155,6 +158,7 @@ class LearnerService:
         for msg in self.lambdas.drain():
             self.lambda_messages += 1
             self.lambda_step = max(self.lambda_step, msg.scalars["env_step"])
+            self.watchdog.lambda_arrived()
             self.u = msg.scalars["u"]
             if self.lambda_from_ensemble:
                 self.lam = msg.scalars["lambda"]
@@ -183,6 +187,7 @@ class LearnerService:
             if self.lambda_from_ensemble:
                 self.lambda_lag.add(self.env_steps - self.lambda_step)
             metrics = self.learner.update(to_tensors(self.replay.sample(cfg.sac.batch_size)), self.lam)
+            check_finite_losses(metrics, self.learner.updates)
             done_any = True
             if self.learner.updates % cfg.cluster.weights_every == 0:
                 self._publish_weights()
@@ -223,7 +228,9 @@ class LearnerService:
         return True
 
     def _publish_weights(self) -> None:
-        arrays = {k: v.detach().numpy() for k, v in policy_state(self.policy).items()}
+        state = policy_state(self.policy)
+        check_finite_weights(state.items(), self.learner.updates)
+        arrays = {k: v.detach().numpy() for k, v in state.items()}
         self.ctx.publish(self.weights_tx, self.ctx.schemas.weights,
                          {"policy_version": self.learner.updates, "env_step": self.env_steps}, arrays)
 
@@ -254,40 +261,52 @@ class LearnerService:
             return 0  # no eval actor in this run: nothing to wait for
         return (tr.total_steps // tr.eval_every) * tr.eval_every
 
-    def run(self) -> None:
-        ctx, cfg = self.ctx, self.ctx.cfg
+    def run(self) -> int:
+        """Serve the run to its end; the exit status: 0 done, 1 failed."""
+        ctx = self.ctx
         start = time.monotonic()
-        last_progress = last_notice = 0.0
         try:
-            while not ctx.node.stop.is_set():
-                self._ingest()
-                busy = self._update() | self._publish_snapshot()
-                now = time.monotonic()
-                if now - last_progress >= cfg.cluster.progress_every_s:
-                    self._publish_progress(done=self.finished_at is not None)
-                    last_progress = now
-                    if now - last_notice >= WAIT_NOTICE_S:
-                        self._status_line()
-                        last_notice = now
-                if self.finished_at is None and self._finished_training():
-                    self.finished_at = now
-                    self._publish_weights()
-                    self._publish_progress(done=True)
-                    ctx.say(f"training done: {self.env_steps} env steps, {self.learner.updates} "
-                            f"updates; waiting for the eval at env step {self._final_eval_step()}")
-                if self.finished_at is not None and (
-                        self.last_eval_step >= self._final_eval_step()
-                        or now - self.finished_at > FINAL_EVAL_TIMEOUT_S):
-                    self._finish(now - start)
-                    break
-                if not busy:
-                    time.sleep(0.002)
-                    self.idle_s += 0.002
+            self._serve(start)
+            return 0
+        except RunFailed as exc:
+            self._finish(time.monotonic() - start, failure=str(exc))
+            return 1
         finally:
             self.metrics.close()
             ctx.close()
 
-    def _status_line(self) -> None:
+    def _serve(self, start: float) -> None:
+        ctx, cfg = self.ctx, self.ctx.cfg
+        last_progress = last_notice = 0.0
+        while not ctx.node.stop.is_set():
+            self._ingest()
+            busy = self._update() | self._publish_snapshot()
+            now = time.monotonic()
+            self.watchdog.moved(self.env_steps, self.learner.updates)
+            if now - last_progress >= cfg.cluster.progress_every_s:
+                self.watchdog.check(self.finished_at is None, self._waiting_for())
+                self._publish_progress(done=self.finished_at is not None)
+                last_progress = now
+                if now - last_notice >= WAIT_NOTICE_S:
+                    self._status_line()
+                    last_notice = now
+            if self.finished_at is None and self._finished_training():
+                self.finished_at = now
+                self._publish_weights()
+                self._publish_progress(done=True)
+                ctx.say(f"training done: {self.env_steps} env steps, {self.learner.updates} "
+                        f"updates; waiting for the eval at env step {self._final_eval_step()}")
+            if self.finished_at is not None and (
+                    self.last_eval_step >= self._final_eval_step()
+                    or now - self.finished_at > FINAL_EVAL_TIMEOUT_S):
+                self._finish(now - start)
+                return
+            if not busy:
+                time.sleep(0.002)
+                self.idle_s += 0.002
+
+    def _waiting_for(self) -> str:
+        """What the learner is waiting for, as a ' | ...' suffix of its status line."""
         cfg = self.ctx.cfg
         waiting = ""
         if not self.inserted:
@@ -300,14 +319,21 @@ class LearnerService:
         elif self.next_snapshot and self.env_steps == self.next_snapshot \
                 and EVAL_ACTOR not in self.alive.names:
             waiting = f" | waiting for {EVAL_ACTOR} to evaluate env step {self.next_snapshot}"
+        return waiting
+
+    def _status_line(self) -> None:
+        cfg = self.ctx.cfg
         self.ctx.say(f"env {self.env_steps}/{cfg.train.total_steps} | upd {self.learner.updates} | "
                      f"{self.rates[0]:.0f} env/s {self.rates[1]:.0f} upd/s | lambda {self.lam:.3f}"
-                     f"{waiting}")
+                     f"{self._waiting_for()}")
 
-    def _finish(self, elapsed: float) -> None:
+    def _finish(self, elapsed: float, failure: str | None = None) -> None:
+        """Write the summary (status done, or failed with the reason) and stop the run."""
         ctx = self.ctx
         training = max((self.finished_at or time.monotonic()) - (self.first_insert or 0.0), 1e-9)
-        summary = {"run_id": ctx.cfg.run_id, "method": ctx.cfg.method, "env_steps": self.env_steps,
+        summary = {"run_id": ctx.cfg.run_id, "method": ctx.cfg.method,
+                   "status": "failed" if failure else "done", "reason": failure,
+                   "env_steps": self.env_steps,
                    "updates": self.learner.updates, "wall_seconds": elapsed,
                    "train_seconds": training,
                    "env_steps_per_s": self.env_steps / training,
@@ -324,6 +350,9 @@ class LearnerService:
                    "surplus_transitions": self.surplus, "run_dir": str(ctx.run_dir)}
         self.metrics.write("summary", self.env_steps, **summary)
         (ctx.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        ctx.publish(ctx.node.publisher(ctx.keys.control), wire.CONTROL,
-                    {"command": "stop", "reason": "run complete"})
-        ctx.node.stop_reason = "run complete"
+        reason = f"run failed: {failure}" if failure else "run complete"
+        ctx.publish(ctx.node.publisher(ctx.keys.control, lossless=True), wire.CONTROL,
+                    {"command": "stop", "reason": reason})
+        ctx.node.stop_reason = reason
+        if failure:
+            ctx.say(f"RUN FAILED: {failure}")

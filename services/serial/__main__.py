@@ -9,7 +9,7 @@ from common.cli import add_config_arguments, parse_config
 from services.serial.trainer import SerialTrainer
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.serial", description=__doc__)
     add_config_arguments(parser)
     parser.add_argument("--live", metavar="URL", help="also stream to a rerun viewer, "
@@ -18,7 +18,8 @@ def main(argv: list[str] | None = None) -> None:
     args, cfg = parse_config(parser, argv)
     summary = SerialTrainer(cfg, live_url=args.live, quiet=args.quiet).run()
     print(json.dumps(summary, indent=2))
+    return 0 if summary["status"] == "done" else 1
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 
 from common import builder
-from common.acting import ActingPolicy, EnvLoop, EvalResult, evaluate
+from common.acting import ActingPolicy, EnvLoop, EpisodeStats, EvalResult, evaluate
 from common.config import RunConfig
+from common.faults import RunFailed, check_finite_losses
 from common.gsac import to_tensors
 from common.metrics import MetricsWriter
 from common.rate import UpdateRatio
@@ -47,6 +48,11 @@ class SerialTrainer:
         self.replay = builder.make_replay(cfg)
         self.ensemble = builder.make_ensemble(cfg)
         self.schedule = builder.make_schedule(cfg)
+        self.rate = UpdateRatio.of(cfg)
+        self.t = self.episodes = 0
+        self.last_episode: EpisodeStats | None = None
+        self.last_eval: EvalResult | None = None
+        self.eval_seconds = self.started = 0.0
         self.metrics = MetricsWriter(self.run_dir / "metrics.jsonl")
         self.telemetry = Telemetry(self.run_dir, "serial", cfg.run_id, send_blueprint=True,
                                    live_url=live_url)
@@ -58,63 +64,80 @@ class SerialTrainer:
         return float(self.ensemble.observe(batch)[0])
 
     def run(self) -> dict[str, Any]:
-        cfg, tr = self.cfg, self.cfg.train
-        last_episode, last_eval = None, None
-        rate = UpdateRatio.of(cfg)
-        episodes = 0
-        eval_seconds, start = 0.0, time.monotonic()
-        for t in range(tr.total_steps):
-            transition, finished = self.loop.step()
-            self.replay.add(transition)
-            u = self._disagreement(transition)
-            lam = self.schedule(t, u)
+        """Train to `train.total_steps` (or until a fault); returns the summary (status done or
+        failed, with the reason)."""
+        tr = self.cfg.train
+        self.started = time.monotonic()
+        failure = None
+        try:
+            while self.t < tr.total_steps:
+                self._step()
+        except RunFailed as exc:
+            failure = str(exc)
+            print(f"[serial {self.cfg.method}] RUN FAILED: {failure}", flush=True)
+        return self._finish(failure)
 
-            step_losses: dict[str, float] = {}
-            while self.learner.updates < rate.target_updates(t + 1):
-                batch = to_tensors(self.replay.sample(cfg.sac.batch_size))
-                step_losses = self.learner.update(batch, lam)
-            ensemble_loss = self.ensemble.train_step() if self.ensemble is not None else None
+    def _step(self) -> None:
+        """One env step of Algorithm 1, with its updates, logging and (when due) evaluation."""
+        cfg, tr, t = self.cfg, self.cfg.train, self.t
+        transition, finished = self.loop.step()
+        self.replay.add(transition)
+        u = self._disagreement(transition)
+        lam = self.schedule(t, u)
 
-            step_values: dict[str, Any] = {"lambda": lam, "u": u, "updates": self.learner.updates,
-                                           **self.schedule.calibration(), **step_losses}
-            if ensemble_loss is not None:
-                step_values["ensemble_loss"] = ensemble_loss
-            self.metrics.write("step", t, **step_values)
-            self._log_step(t, step_values, step_losses)
+        step_losses: dict[str, float] = {}
+        while self.learner.updates < self.rate.target_updates(t + 1):
+            batch = to_tensors(self.replay.sample(cfg.sac.batch_size))
+            step_losses = self.learner.update(batch, lam)
+            check_finite_losses(step_losses, self.learner.updates)
+        ensemble_loss = self.ensemble.train_step() if self.ensemble is not None else None
 
-            if finished is not None:
-                episodes += 1
-                last_episode = finished
-                self.metrics.write("episode", t, **asdict(finished))
-                self.telemetry.scalars(t, {"returns/episode": finished.episode_return,
-                                           "returns/episode_length": finished.length,
-                                           "returns/crashed": float(finished.crashed)})
-            if tr.eval_episodes and (t + 1) % tr.eval_every == 0:
-                eval_start = time.monotonic()
-                last_eval = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg))
-                eval_seconds += time.monotonic() - eval_start
-                self.metrics.write("eval", t + 1, policy_version=self.learner.updates,
-                                   **asdict(last_eval))
-                self.telemetry.scalars(t + 1, eval_entities(last_eval))
-            if (t + 1) % tr.progress_every == 0 or t + 1 == tr.total_steps:
-                train_seconds = max(time.monotonic() - start - eval_seconds, 1e-9)
-                self._progress(t + 1, train_seconds, lam, u, last_episode, last_eval)
+        step_values: dict[str, Any] = {"lambda": lam, "u": u, "updates": self.learner.updates,
+                                       **self.schedule.calibration(), **step_losses}
+        if ensemble_loss is not None:
+            step_values["ensemble_loss"] = ensemble_loss
+        self.metrics.write("step", t, **step_values)
+        self._log_step(t, step_values, step_losses)
 
-        train_seconds = max(time.monotonic() - start - eval_seconds, 1e-9)
+        if finished is not None:
+            self.episodes += 1
+            self.last_episode = finished
+            self.metrics.write("episode", t, **asdict(finished))
+            self.telemetry.scalars(t, {"returns/episode": finished.episode_return,
+                                       "returns/episode_length": finished.length,
+                                       "returns/crashed": float(finished.crashed)})
+        if tr.eval_episodes and (t + 1) % tr.eval_every == 0:
+            eval_start = time.monotonic()
+            self.last_eval = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg))
+            self.eval_seconds += time.monotonic() - eval_start
+            self.metrics.write("eval", t + 1, policy_version=self.learner.updates,
+                               **asdict(self.last_eval))
+            self.telemetry.scalars(t + 1, eval_entities(self.last_eval))
+        self.t += 1
+        if self.t % tr.progress_every == 0 or self.t == tr.total_steps:
+            self._progress(self.t, self._train_seconds(), lam, u)
+
+    def _train_seconds(self) -> float:
+        return max(time.monotonic() - self.started - self.eval_seconds, 1e-9)
+
+    def _finish(self, failure: str | None) -> dict[str, Any]:
+        cfg, steps = self.cfg, self.t
+        train_seconds = self._train_seconds()
         summary = {
-            "run_id": cfg.run_id, "method": cfg.method, "env_steps": tr.total_steps,
-            "updates": self.learner.updates, "episodes": episodes,
-            "env_steps_per_s": tr.total_steps / train_seconds,
+            "run_id": cfg.run_id, "method": cfg.method,
+            "status": "failed" if failure else "done", "reason": failure,
+            "env_steps": steps, "updates": self.learner.updates, "episodes": self.episodes,
+            "env_steps_per_s": steps / train_seconds,
             "updates_per_s": self.learner.updates / train_seconds,
-            "updates_per_env_step": rate.ratio(tr.total_steps, self.learner.updates),
-            "wall_seconds": time.monotonic() - start,
-            "train_seconds": train_seconds, "eval_seconds": eval_seconds,
-            "last_eval_return": last_eval.mean_return if last_eval else None,
+            "updates_per_env_step": self.rate.ratio(steps, self.learner.updates),
+            "wall_seconds": time.monotonic() - self.started,
+            "train_seconds": train_seconds, "eval_seconds": self.eval_seconds,
+            "last_eval_return": self.last_eval.mean_return if self.last_eval else None,
             "calibration": self.schedule.calibration(),
             "initial_weights": self.initial_weights,
             "run_dir": str(self.run_dir),
         }
-        self.metrics.write("summary", tr.total_steps, **summary)
+        self.metrics.write("summary", steps, **summary)
         self.close()
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return summary
@@ -132,8 +155,8 @@ class SerialTrainer:
                 scalars["loss/ensemble_loss"] = values["ensemble_loss"]
         self.telemetry.scalars(t, scalars)
 
-    def _progress(self, step: int, seconds: float, lam: float, u: float | None,
-                  episode: Any, last_eval: EvalResult | None) -> None:
+    def _progress(self, step: int, seconds: float, lam: float, u: float | None) -> None:
+        episode, last_eval = self.last_episode, self.last_eval
         rate, upd = step / seconds, self.learner.updates / seconds
         self.telemetry.scalars(step, {"throughput/env_steps_per_s": rate,
                                       "throughput/updates_per_s": upd})
