@@ -169,7 +169,7 @@ class Schemas:
                                                      "env_step": int},
                               {k: ArraySpec("<f4", v) for k, v in weight_shapes.items()})
         self.lam = Schema("bagsac.lambda", 1, {
-            "sender": str, "env_step": int, "lambda": NUMBER, "u": NUMBER,
+            "sender": str, "env_step": int, "lambda": NUMBER, "u": (int, float, type(None)),
             "u_lo": (int, float, type(None)), "u_hi": (int, float, type(None)),
             "calibrated": bool})
         self.progress = Schema("bagsac.progress", 1, {

@@ -52,8 +52,11 @@ class EnsembleService:
             ctx.telemetry.scalars(self.env_step, scalars)
             self.last = {"lambda": lam, "u": u, "u_lo": calib.get("u_lo"), "u_hi": calib.get("u_hi")}
             self.env_step += 1
+        self._publish_lambda()
+
+    def _publish_lambda(self) -> None:
         calibrated = bool(self.schedule.calibration()) or not self.schedule.needs_disagreement
-        ctx.publish(self.lambda_tx, ctx.schemas.lam, {
+        self.ctx.publish(self.lambda_tx, self.ctx.schemas.lam, {
             "env_step": self.env_step, "calibrated": calibrated, **self.last})
 
     def _join(self) -> bool:
@@ -67,6 +70,9 @@ class EnsembleService:
             self.env_step = learner_steps
             if not self.schedule.calibration():
                 self.warmup_origin = learner_steps
+                self.last = {"lambda": self.ctx.cfg.guidance.lambda_max, "u": None,
+                             "u_lo": None, "u_hi": None}
+            self._publish_lambda()  # the learner waits for a lambda this recent before it goes on
         self.joined = True
         return True
 

@@ -1,0 +1,109 @@
+"""The cluster survives its faults and fails loudly when it cannot: real processes killed and
+frozen as a user's machine would, on loopback."""
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from services.cluster.__main__ import pid_alive
+
+pytestmark = pytest.mark.slow
+
+PORT = 18100 + os.getpid() % 300
+
+
+class Launch:
+    """`services.cluster up` in the background, its output collected line by line."""
+
+    def __init__(self, runs: Path, run_id: str, port: int, steps: int, *sets: str):
+        self.run_dir, self.port, self.lines = runs / run_id, port, []
+        argv = [sys.executable, "-m", "services.cluster", "up", "--method", "bagsac", "--level",
+                "moderate", "--env", "highway-fast-v0", "--seed", "5", "--steps", str(steps),
+                "--run-id", run_id, "--runs-dir", str(runs), "--port", str(port), "--refresh", "0.5",
+                "--set", "sac.learning_starts=64", "--set", "sac.batch_size=64",
+                "--set", "ensemble.batch_size=64", "--set", "sac.hidden_size=32",
+                "--set", "guidance.warmup_steps=100", "--set", "train.eval_episodes=0",
+                "--set", 'env.highway_config={"duration": 8}']
+        for item in sets:
+            argv += ["--set", item]
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.reader = threading.Thread(target=lambda: self.lines.extend(self.proc.stdout), daemon=True)
+        self.reader.start()
+
+    def env_step(self) -> int:
+        steps = [int(m.group(1)) for line in list(self.lines) for m in [re.search(r"env (\d+)/", line)] if m]
+        return max(steps, default=0)
+
+    def wait_for_step(self, step: int, timeout: float = 240) -> None:
+        deadline = time.monotonic() + timeout
+        while self.env_step() < step:
+            assert self.proc.poll() is None, "".join(self.lines)[-3000:]
+            assert time.monotonic() < deadline, f"no env step {step}: " + "".join(self.lines)[-3000:]
+            time.sleep(0.2)
+
+    def pids(self) -> dict[str, int]:
+        return json.loads((self.run_dir / "pids.json").read_text())
+
+    def finish(self, timeout: float = 400) -> tuple[int, dict, str]:
+        code = self.proc.wait(timeout=timeout)
+        self.reader.join(timeout=10)
+        return code, json.loads((self.run_dir / "summary.json").read_text()), "".join(self.lines)
+
+
+def test_killed_actor_and_ensemble_are_restarted_and_the_run_completes(tmp_path):
+    run = Launch(tmp_path, "survives", PORT, 1500)
+    run.wait_for_step(300)
+    os.kill(run.pids()["actor-1"], signal.SIGKILL)
+    run.wait_for_step(700)
+    os.kill(run.pids()["ensemble-0"], signal.SIGKILL)
+    code, summary, out = run.finish()
+    assert code == 0, out[-3000:]
+    assert summary["status"] == "done"
+    assert summary["env_steps"] == 1500 and summary["updates"] == 1500 - 64 + 1
+    assert sorted(r["process"] for r in summary["restarts"]) == ["actor-1", "ensemble-0"]
+    assert all(r["exit_code"] == -signal.SIGKILL for r in summary["restarts"])
+    assert "ensemble-0 exited with code -9; restarting" in out
+    # the restarted processes wrote new recordings beside the first ones
+    assert (run.run_dir / "actor-1.1.rrd").exists() and (run.run_dir / "ensemble-0.1.rrd").exists()
+    assert "joining the run at env step" in (run.run_dir / "logs" / "ensemble-0.log").read_text()
+
+
+def test_a_frozen_ensemble_fails_the_run_with_the_reason(tmp_path):
+    run = Launch(tmp_path, "frozen", PORT + 1, 3000, "cluster.lambda_timeout_s=4")
+    run.wait_for_step(200)
+    ensemble = run.pids()["ensemble-0"]
+    os.kill(ensemble, signal.SIGSTOP)  # alive (not restarted) but silent
+    try:
+        code, summary, out = run.finish()
+    finally:
+        if pid_alive(ensemble):
+            os.kill(ensemble, signal.SIGKILL)
+    assert code == 1
+    assert summary["status"] == "failed"
+    assert "no lambda from the ensemble" in summary["reason"]
+    assert "FAILED: no lambda from the ensemble" in out
+    assert summary["env_steps"] < 3000
+
+
+def test_sigterm_to_the_launcher_stops_every_child_and_frees_the_port(tmp_path):
+    run = Launch(tmp_path, "sigterm", PORT + 2, 5000)
+    run.wait_for_step(100)
+    pids = run.pids()
+    run.proc.send_signal(signal.SIGTERM)
+    code, summary, out = run.finish(timeout=60)
+    assert code == 1 and summary["status"] == "failed"
+    assert summary["reason"] == "interrupted by SIGTERM"
+    assert not [name for name, pid in pids.items() if pid_alive(pid)]
+    with socket.socket() as s:  # nothing listens on the router's port any more
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as servers do: TIME_WAIT is fine
+        s.bind(("127.0.0.1", PORT + 2))
+        s.listen()
