@@ -94,13 +94,42 @@ def episode_tracker(env: PomdpEnv, cfg: RunConfig) -> EpisodeTracker:
 
 
 class EnvLoop:
-    """Steps one POMDP env with the alternating-actor protocol; one transition per call."""
+    """Steps one POMDP env with the alternating-actor protocol; one transition per call.
+
+    It remembers the generators' state at the start of the current episode and the actions
+    taken since: that is its checkpoint, since the simulation is deterministic given both.
+    """
 
     def __init__(self, env: PomdpEnv, policy: ActingPolicy, cfg: RunConfig):
         self.env, self.policy, self.guided = env, policy, cfg.sac.guided
         self.tracker = episode_tracker(env, cfg)
-        self.state, self.history = env.reset()
         self.steps = 0
+        self._new_episode(first=True)
+
+    def _new_episode(self, first: bool = False) -> None:
+        # the first reset seeds the generators: a new loop on the same seed starts there too
+        self.episode_start = None if first else self.env.rng_state()
+        self.state, self.history = self.env.reset()
+        self.episode_actions: list[np.ndarray] = []
+
+    def state_dict(self) -> dict:
+        """The episode's starting generator states and actions so far, and the step count."""
+        return {"steps": self.steps, "episode_start": self.episode_start,
+                "actions": np.asarray(self.episode_actions, dtype=np.float32).reshape(-1, ACTION_DIM)}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Re-simulate the checkpointed episode up to where it was (same env, same config)."""
+        if state["episode_start"] is not None:
+            self.env.set_rng_state(state["episode_start"])
+            self.state, self.history = self.env.reset()
+        self.tracker.reset()
+        self.episode_start, self.episode_actions = state["episode_start"], []
+        for action in np.asarray(state["actions"], dtype=np.float32):
+            out = self.env.step(action)
+            self.tracker.add(action, out.reward, out.speed)
+            self.episode_actions.append(action)
+            self.state, self.history = out.state, out.history
+        self.steps = state["steps"]
 
     def guiding_turn(self) -> bool:
         """Whether the next step is the guiding actor's (even steps of a guided method)."""
@@ -118,11 +147,12 @@ class EnvLoop:
         if self.guided:
             transition.update(state=self.state, next_state=out.state)
         self.tracker.add(action, out.reward, out.speed)
+        self.episode_actions.append(transition["action"])
         self.steps += 1
         finished = None
         if out.terminated or out.truncated:
             finished = self.tracker.finish(out.crashed)
-            self.state, self.history = self.env.reset()
+            self._new_episode()
         else:
             self.state, self.history = out.state, out.history
         return transition, finished

@@ -24,6 +24,13 @@ class Schedule:
         """Reference values learned so far (u_lo, u_hi, tau); empty when there are none."""
         return {}
 
+    def state_dict(self) -> dict:
+        """What the schedule has learned (for a checkpoint); empty when it learns nothing."""
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore `state_dict()`."""
+
 
 class NoGuidance(Schedule):
     def __call__(self, env_step: int, u: float | None = None) -> float:
@@ -74,6 +81,14 @@ class WarmupCalibrated(Schedule):
 
     def after_warmup(self, u: float) -> float:
         raise NotImplementedError
+
+    def state_dict(self) -> dict:
+        return {"warmup_values": list(self.warmup_values), "calibrated": self.calibrated}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.warmup_values = [float(v) for v in state["warmup_values"]]
+        if state["calibrated"]:
+            self.calibrate(np.asarray(self.warmup_values, dtype=np.float64))
 
 
 class AdaptiveLambda(WarmupCalibrated):

@@ -150,6 +150,15 @@ class PomdpEnv:
         return Step(s, h, float(reward), bool(terminated), bool(truncated),
                     bool(info.get("crashed", False)), float(info.get("speed", 0.0)))
 
+    def rng_state(self) -> dict:
+        """The generators of traffic (highway-env's) and of occlusion and noise."""
+        return {"env": self.env.unwrapped.np_random.bit_generator.state,
+                "obs": self.obs_model.rng.bit_generator.state}
+
+    def set_rng_state(self, state: dict) -> None:
+        self.env.unwrapped.np_random.bit_generator.state = state["env"]
+        self.obs_model.rng.bit_generator.state = state["obs"]
+
     def _split(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         obs = self.obs_model.observe(state)
         return state.reshape(-1).astype(np.float32), self.history.push(obs)

@@ -40,3 +40,14 @@ class ReplayBuffer:
     def sample_index(self, shape: tuple[int, ...]) -> np.ndarray:
         """Uniform row indices of any shape (e.g. one minibatch per ensemble member)."""
         return self.rng.integers(0, self.size, size=shape)
+
+    def state_dict(self) -> dict:
+        """The filled rows, the cursor and the sampler's generator state."""
+        return {"data": {name: column[:self.size] for name, column in self.data.items()},
+                "size": self.size, "cursor": self.cursor, "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, column in self.data.items():
+            column[:state["size"]] = np.asarray(state["data"][name])
+        self.size, self.cursor = state["size"], state["cursor"]
+        self.rng.bit_generator.state = state["rng"]

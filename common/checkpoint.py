@@ -1,0 +1,72 @@
+"""Checkpoint files: atomic writes (write, then rename) of tensors and plain values, read back
+with `torch.load(weights_only=True)`: no pickle of arbitrary objects, on disk or anywhere.
+
+numpy arrays and random-generator states are converted to tensors and plain ints here, so
+every component's `state_dict()` may return them as they are.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+
+def to_storable(value: Any) -> Any:
+    """numpy arrays -> tensors, numpy scalars -> Python numbers, recursively."""
+    if isinstance(value, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(value))
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: to_storable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_storable(v) for v in value]
+    return value
+
+
+def save(path: Path, state: dict[str, Any]) -> float:
+    """Write `state` to `path` atomically; returns the seconds it took."""
+    start = time.perf_counter()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as f:
+        torch.save(to_storable(state), f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return time.perf_counter() - start
+
+
+def load(path: Path) -> dict[str, Any]:
+    """Read a checkpoint written by `save` (tensors and plain values only)."""
+    return torch.load(Path(path), weights_only=True)
+
+
+def generator_state(rng: np.random.Generator) -> dict[str, Any]:
+    """A numpy Generator's bit-generator state, as plain values."""
+    return rng.bit_generator.state
+
+
+def set_generator_state(rng: np.random.Generator, state: dict[str, Any]) -> None:
+    rng.bit_generator.state = state
+
+
+def global_rng_state() -> dict[str, Any]:
+    """torch's and numpy's global generators."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"torch": torch.get_rng_state(),
+            "numpy": {"kind": kind, "keys": keys, "pos": pos, "has_gauss": has_gauss,
+                      "cached": cached}}
+
+
+def set_global_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state((n["kind"], np.asarray(n["keys"], dtype=np.uint32), n["pos"],
+                         n["has_gauss"], n["cached"]))
