@@ -1,23 +1,30 @@
-"""`python -m experiments.report [--runs-dir runs] [--out runs/report]`: the paper's tables and
-plots from the run files (serial or cluster runs; both write the same metrics.jsonl).
+"""`python -m experiments.report [--runs-dir runs | --results results] [--out DIR]`: the paper's
+tables and plots, ours beside the paper's published numbers (experiments.paper).
 
-Runs are grouped by setting (env, total steps) and, within it, by method, level and variant
-(the config fields that differ from the method's preset). Tables are printed as Markdown,
-written to report.md and one CSV each; plots are PNGs. A cell with no run says `n/a`.
+The runs are read by experiments.runs, which takes full run directories (runs/, serial or
+cluster) and their compact exports (results/, experiments.export) alike; `--results DIR` is
+the same as `--runs-dir DIR` and writes to DIR/report by default. Runs are grouped by setting
+(env, total steps, evaluation protocol) and, within it, by method, level and variant (the
+config fields that differ from the method's preset). Failed runs (summary `status: failed`)
+and unfinished ones (no summary.json; `--partial` keeps those) are left out and listed.
+
+Tables are printed as Markdown, written to report.md and one CSV each, and list the runs they
+came from. Where the paper has the table, each row comes three times: `ours`, `paper`, and `Δ`
+(ours minus paper, in the cell's units; percentage points for rates) where both have a
+number. A cell with no number says `n/a`. Plots are PNGs; panels without data are left out.
 
 Definitions: a run's score is the mean of its last 5 evaluations' mean returns ("last-5");
-its within-run std is the std of those 5 values; across seeds, mean and (population) std of
-the per-seed scores, CV = std / mean. Collision rate, speed and jerk are means over the same
-last 5 evaluations. "Steps with lambda > lambda_min + 0.01" counts env steps of the step records
-(every step in serial runs; cluster runs log every `train.log_every` updates, so their count is
-scaled to the run's length and marked ~).
+its within-run std is the (population) std of those 5 values; across seeds, mean and
+population std of the per-seed scores (the paper's Table tab:multiseed matches population std),
+CV = std / mean. Collision rate, speed and jerk are means over the same last 5 evaluations.
+Steps with lambda > lambda_min + 0.01: see experiments.runs (exact for serial runs, scaled for
+cluster runs).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import json
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,105 +32,26 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common.config import RunConfig, config_differences, from_dict, lookup, preset
-from common.metrics import read_metrics
+from common.config import RunConfig, preset
+from experiments import paper
 from experiments.grids import ALL_METHODS, PAPER_LEVELS, PAPER_SEEDS
+from experiments.runs import LAST_N, LambdaActivity, Run, scan
 
-LAST_N = 5
 NA = "n/a"
-# fields that never make a run a variant of its method
-NOT_A_VARIANT = {"run_id", "method", "runs_dir", "pomdp.level", "env.env_id", "train.seed",
-                 "train.total_steps", "train.progress_every", "train.torch_threads",
-                 "train.eval_every", "train.eval_episodes", "train.log_every"}
-CLUSTER_FIELDS_PREFIX = "cluster."
-
-
-@dataclass
-class Run:
-    """One finished (or partial) run read back from its directory."""
-
-    run_id: str
-    cfg: RunConfig
-    variant: tuple[tuple[str, Any], ...]
-    evals: list[dict[str, Any]]
-    lam: np.ndarray  # (n, 2): env_step, lambda
-    u: np.ndarray  # (n, 2): env_step, u
-    serial: bool
-    made: float  # when the run started (its config file's mtime)
-    summary: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def method(self) -> str:
-        return self.cfg.method
-
-    @property
-    def level(self) -> str:
-        return self.cfg.pomdp.level
-
-    @property
-    def seed(self) -> int:
-        return self.cfg.train.seed
-
-    @property
-    def setting(self) -> tuple[str, int, int, int]:
-        """What runs must share to be compared: env, length and evaluation protocol."""
-        tr = self.cfg.train
-        return self.cfg.env.env_id, tr.total_steps, tr.eval_every, tr.eval_episodes
-
-    def last(self, key: str) -> list[float]:
-        return [float(e[key]) for e in self.evals[-LAST_N:] if e.get(key) is not None]
-
-    @property
-    def score(self) -> float | None:
-        values = self.last("mean_return")
-        return float(np.mean(values)) if values else None
-
-    @property
-    def within_std(self) -> float | None:
-        values = self.last("mean_return")
-        return float(np.std(values)) if values else None
-
-
-def variant_of(cfg: RunConfig) -> tuple[tuple[str, Any], ...]:
-    base = preset(cfg.method, cfg.pomdp.level, cfg.env.env_id, cfg.train.seed, cfg.train.total_steps)
-    mine = cfg.to_dict()
-    diffs = [d for d in config_differences(mine, base.to_dict())
-             if d not in NOT_A_VARIANT and not d.startswith(CLUSTER_FIELDS_PREFIX)]
-    return tuple((d, lookup(mine, d)) for d in diffs)
-
-
-def load_run(run_dir: Path) -> Run | None:
-    try:
-        cfg = from_dict(json.loads((run_dir / "config.json").read_text()))
-    except (OSError, ValueError):
-        return None
-    metrics = run_dir / "metrics.jsonl"
-    if not metrics.exists():
-        return None
-    evals, lam, u, summary = [], [], [], {}
-    for r in read_metrics(metrics):
-        kind = r.get("kind")
-        if kind == "eval":
-            evals.append(r)
-        elif kind == "step":
-            lam.append((r["env_step"], r["lambda"]))
-            if r.get("u") is not None:
-                u.append((r["env_step"], r["u"]))
-        elif kind == "summary":
-            summary = r
-    evals.sort(key=lambda e: e["env_step"])
-    return Run(run_dir.name, cfg, variant_of(cfg), evals, np.asarray(lam, dtype=float).reshape(-1, 2),
-               np.asarray(u, dtype=float).reshape(-1, 2), (run_dir / "serial.rrd").exists(),
-               (run_dir / "config.json").stat().st_mtime, summary)
-
-
-def load_runs(runs_dir: Path, partial: bool = False) -> list[Run]:
-    """Runs with evaluations; unfinished ones (no summary record) only if `partial`."""
-    runs = [load_run(d) for d in sorted(runs_dir.iterdir()) if d.is_dir()] if runs_dir.exists() else []
-    return [r for r in runs if r is not None and r.evals and (partial or r.summary)]
 
 
 # ----------------------------------------------------------------------------- tables
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A table cell: its text, and the number a Δ is taken of (None: no Δ for this cell)."""
+
+    text: str
+    value: float | None = None
+
+
+NA_CELL = Cell(NA)
 
 
 @dataclass
@@ -132,6 +60,7 @@ class Table:
     header: list[str]
     rows: list[list[str]]
     note: str = ""
+    runs: list[str] = field(default_factory=list)  # ids of the runs the cells came from
 
     def markdown(self) -> str:
         lines = [f"### {self.title}", ""]
@@ -140,6 +69,7 @@ class Table:
         lines.append("| " + " | ".join(self.header) + " |")
         lines.append("|" + "---|" * len(self.header))
         lines += ["| " + " | ".join(row) + " |" for row in self.rows]
+        lines += ["", f"Runs ({len(self.runs)}): {', '.join(self.runs) if self.runs else 'none'}"]
         return "\n".join(lines) + "\n"
 
     def write_csv(self, path: Path) -> None:
@@ -153,12 +83,29 @@ def fmt(x: float | None, digits: int = 1, suffix: str = "") -> str:
     return NA if x is None or not np.isfinite(x) else f"{x:.{digits}f}{suffix}"
 
 
+def num(x: float | None, digits: int = 1, suffix: str = "") -> Cell:
+    """A number's cell; its value takes part in Δ."""
+    return Cell(fmt(x, digits, suffix), x if x is not None and np.isfinite(x) else None)
+
+
+def compared(label: list[str], ours: list[Cell], theirs: list[Cell]) -> list[list[str]]:
+    """Rows `ours` and `paper` under `label`, and `Δ` (ours - paper) where a column has both."""
+    deltas = [None if o.value is None or t.value is None else o.value - t.value
+              for o, t in zip(ours, theirs)]
+    rows = [label + ["ours"] + [c.text for c in ours], label + ["paper"] + [c.text for c in theirs]]
+    if any(d is not None for d in deltas):
+        rows.append(label + ["Δ"] + [NA if d is None else f"{d:+.1f}" for d in deltas])
+    return rows
+
+
 class Index:
-    """Runs of one setting, found by (method, level, variant)."""
+    """Runs of one setting, found by (method, level, variant); remembers which runs it handed
+    out since the last `take_used`, so each table can name its runs."""
 
     def __init__(self, runs: list[Run]):
         self.groups: dict[tuple, list[Run]] = defaultdict(list)
         self.repeats: list[str] = []  # run ids left out: an older run of the same cell and seed
+        self.used: set[str] = set()
         newest: dict[tuple, Run] = {}
         for r in sorted(runs, key=lambda r: r.made):
             key = (r.method, r.level, r.variant, r.seed)
@@ -168,10 +115,20 @@ class Index:
         for r in newest.values():
             self.groups[(r.method, r.level, r.variant)].append(r)
         for group in self.groups.values():
-            group.sort(key=lambda r: (PAPER_SEEDS.index(r.seed) if r.seed in PAPER_SEEDS else 99, r.seed))
+            group.sort(key=lambda r: seed_order(r.seed))
 
     def get(self, method: str, level: str, variant: tuple = ()) -> list[Run]:
-        return self.groups.get((method, level, tuple(variant)), [])
+        runs = self.groups.get((method, level, tuple(variant)), [])
+        self.used.update(r.run_id for r in runs)
+        return runs
+
+    def take_used(self) -> list[str]:
+        used, self.used = sorted(self.used), set()
+        return used
+
+
+def seed_order(seed: int) -> tuple[int, int]:
+    return (PAPER_SEEDS.index(seed) if seed in PAPER_SEEDS else len(PAPER_SEEDS), seed)
 
 
 def seed_stats(runs: list[Run]) -> tuple[float | None, float | None]:
@@ -181,16 +138,26 @@ def seed_stats(runs: list[Run]) -> tuple[float | None, float | None]:
     return float(np.mean(scores)), float(np.std(scores))
 
 
-def score_cell(runs: list[Run]) -> str:
+def seeds_text(n: int) -> str:
+    return f"{n} seed{'s' if n > 1 else ''}"
+
+
+def score_cell(runs: list[Run]) -> Cell:
     """`mean ± std (n seeds)`: cross-seed std where there are seeds, else within-run std."""
     if not runs:
-        return NA
+        return NA_CELL
     mean, std = seed_stats(runs)
     if len(runs) == 1:
         std = runs[0].within_std
     n_evals = min(len(r.evals) for r in runs)
     evals = "" if n_evals >= LAST_N else f", last {n_evals} evals"
-    return f"{fmt(mean)} ± {fmt(std)} ({len(runs)} seed{'s' if len(runs) > 1 else ''}{evals})"
+    return Cell(f"{fmt(mean)} ± {fmt(std)} ({seeds_text(len(runs))}{evals})", mean)
+
+
+def paper_score(score: paper.Score | None) -> Cell:
+    if score is None:
+        return NA_CELL
+    return Cell(f"{score.mean:.1f} ± {score.std:.1f} ({seeds_text(score.seeds)})", score.mean)
 
 
 def mean_last(runs: list[Run], key: str) -> float | None:
@@ -198,26 +165,87 @@ def mean_last(runs: list[Run], key: str) -> float | None:
     return float(np.mean(values)) if values else None
 
 
+def percent(x: float | None) -> float | None:
+    return None if x is None else 100 * x
+
+
 def main_table(ix: Index, methods, levels) -> Table:
-    rows = [[m] + [score_cell(ix.get(m, lv)) for lv in levels] for m in methods]
-    return Table("Main results (last-5 eval average ± std)", ["method", *levels], rows,
+    rows = [row for m in methods for row in compared(
+        [m], [score_cell(ix.get(m, lv)) for lv in levels],
+        [paper_score(paper.MAIN.get((m, lv))) for lv in levels])]
+    return Table("Main results (last-5 eval average ± std)", ["method", "source", *levels], rows,
                  "± is the cross-seed std with several seeds, the std over the last 5 evaluations "
-                 "with one.")
+                 "with one (the paper's mild/moderate sac, gsac and bagsac are seed 42 only). "
+                 "Paper: Table tab:main_results; Δ compares the means.")
 
 
 def multiseed_table(ix: Index, methods, level: str) -> Table:
-    seeds = sorted({r.seed for m in methods for r in ix.get(m, level)},
-                   key=lambda s: (PAPER_SEEDS.index(s) if s in PAPER_SEEDS else 99, s))
+    has_paper = level == paper.MULTISEED_LEVEL
+    theirs = {s for row in paper.MULTISEED.values() for s in row.per_seed} if has_paper else set()
+    seeds = sorted({r.seed for m in methods for r in ix.get(m, level)} | theirs, key=seed_order)
     rows = []
     for m in methods:
         runs = {r.seed: r for r in ix.get(m, level)}
         mean, std = seed_stats(list(runs.values()))
         scores = [r.score for r in runs.values() if r.score is not None]
-        cv = 100 * std / mean if mean and len(scores) > 1 else None  # CV needs two seeds
-        rows.append([m] + [fmt(runs[s].score) if s in runs else NA for s in seeds]
-                    + [fmt(mean), fmt(cv), fmt(min(scores)) if len(scores) > 1 else NA])
-    return Table(f"Multi-seed, {level} (last-5 per seed)", ["method", *[f"s{s}" for s in seeds],
-                                                             "mean", "CV %", "min"], rows)
+        several = len(scores) > 1  # CV and worst seed need two seeds
+        ours = [num(runs[s].score) if s in runs else NA_CELL for s in seeds] + [
+            num(mean), num(100 * std / mean if several and mean else None),
+            num(min(scores) if several else None)]
+        if not has_paper:
+            rows.append([m, "ours"] + [c.text for c in ours])
+            continue
+        p = paper.MULTISEED.get(m)
+        published = [num(p.per_seed.get(s)) for s in seeds] + [num(p.mean), num(p.cv), num(p.min)] \
+            if p else [NA_CELL] * (len(seeds) + 3)
+        rows += compared([m], ours, published)
+    note = ("Paper: Table tab:multiseed; Δ of CV in percentage points." if has_paper else
+            "The paper's per-seed table is severe only (its means at this level are in the main "
+            "table).")
+    return Table(f"Multi-seed, {level} (last-5 per seed)",
+                 ["method", "source", *[f"s{s}" for s in seeds], "mean", "CV %", "min"], rows, note)
+
+
+def collision_table(ix: Index, methods, levels) -> Table:
+    rows = []
+    for m in methods:
+        ours = [num(percent(mean_last(ix.get(m, lv), "collision_rate")), 1, "%") for lv in levels]
+        theirs = [num(percent(paper.COLLISION.get((m, lv))), 1, "%") for lv in levels]
+        rows += compared([m], ours, theirs)
+    return Table("Collision rate (last-5 evals)", ["method", "source", *levels], rows,
+                 "Paper: Sec. 4.2 text, fixed lambda=0.01 only; Δ in percentage points.")
+
+
+def activity_text(a: LambdaActivity) -> str:
+    return f"{'~' if a.scaled else ''}{a.count:.0f} ({100 * a.share:.1f}%)"
+
+
+def activity_table(ix: Index, methods, levels) -> Table:
+    rows = []
+    for m in methods:
+        for lv in levels:
+            for r in ix.get(m, lv):
+                a, p = r.activity, paper.LAMBDA_ACTIVITY.get((m, lv, r.seed))
+                how = NA if a is None else (
+                    f"scaled ({a.active_records} of {a.records} records)" if a.scaled else "exact")
+                delta = NA if a is None or p is None else f"{100 * (a.share - p.share):+.1f}"
+                rows.append([m, lv, f"s{r.seed}", activity_text(a) if a else NA, how,
+                             f"~{p.count:.0f} ({100 * p.share:.1f}%)" if p else NA, delta])
+    return Table("Steps with lambda_t > lambda_min + 0.01 (count, % of the run), per run",
+                 ["method", "level", "seed", "ours", "counted", "paper", "Δ share (pp)"], rows,
+                 "Exact: serial run, one step record per env step. Scaled (~): cluster run, one "
+                 "record every train.log_every updates, count = share of records x run length. "
+                 "Paper: Sec. 4.4 text (severe: seed 42; mild/moderate: seed not named).")
+
+
+def activity_cell(runs: list[Run]) -> str:
+    """Mean count and share over the runs' seeds (~ if any is scaled)."""
+    acts = [r.activity for r in runs if r.activity is not None]
+    if not acts:
+        return NA
+    mark = "~" if any(a.scaled for a in acts) else ""
+    return (f"{mark}{np.mean([a.count for a in acts]):.0f} "
+            f"({100 * np.mean([a.share for a in acts]):.1f}%)")
 
 
 def per_level_table(title: str, ix: Index, methods, levels,
@@ -226,25 +254,9 @@ def per_level_table(title: str, ix: Index, methods, levels,
     return Table(title, ["method", *levels], rows, note)
 
 
-def lambda_activity(runs: list[Run]) -> str:
-    counts, fractions, approx = [], [], False
-    for r in runs:
-        if len(r.lam) == 0:
-            continue
-        active = r.lam[:, 1] > r.cfg.guidance.lambda_min + 0.01
-        fraction = float(active.mean())
-        approx |= not r.serial
-        fractions.append(fraction)
-        counts.append(fraction * r.cfg.train.total_steps if not r.serial else float(active.sum()))
-    if not counts:
-        return NA
-    mark = "~" if approx else ""
-    return f"{mark}{np.mean(counts):.0f} ({100 * np.mean(fractions):.1f}%)"
-
-
 def driving_cell(runs: list[Run]) -> str:
     return (f"{fmt(mean_last(runs, 'mean_speed'))} m/s, "
-            f"{fmt(None if mean_last(runs, 'collision_rate') is None else 100 * mean_last(runs, 'collision_rate'))}%, "
+            f"{fmt(percent(mean_last(runs, 'collision_rate')))}%, "
             f"{fmt(mean_last(runs, 'mean_abs_jerk'), 2)} m/s³")
 
 
@@ -254,71 +266,132 @@ def ensemble_params(cfg: RunConfig) -> int:
     return e.num_members * sum(a * b + b for a, b in zip(dims[:-1], dims[1:]))
 
 
+Extra = Callable[[list[Run], Any], Cell]
+
+
 def ablation_table(title: str, ix: Index, method: str, level: str, dotted: str, values,
-                   extra: dict[str, Callable[[list[Run], Any], str]] | None = None) -> Table:
-    base = getattr(getattr(preset(method), dotted.split(".")[0]), dotted.split(".")[1])
+                   extra: dict[str, Extra] | None = None,
+                   published: Callable[[Any], list[Cell]] | None = None, note: str = "") -> Table:
+    """One row group per value of `dotted`: last-5 avg, std, seeds, then `extra` columns;
+    `published(value)` gives the paper's cells for the same columns (None: no such table)."""
+    section, name = dotted.split(".")
+    base = getattr(getattr(preset(method), section), name)
     extra = extra or {}
     rows = []
     for v in values:
         runs = ix.get(method, level, () if v == base else ((dotted, v),))
         mean = seed_stats(runs)[0]
         std = runs[0].within_std if len(runs) == 1 else seed_stats(runs)[1]
-        rows.append([str(v) + (" (default)" if v == base else ""), fmt(mean), fmt(std),
-                     str(len(runs)) if runs else NA] + [f(runs, v) for f in extra.values()])
-    return Table(f"{title} ({method}, {level})", [dotted, "last-5 avg", "std", "seeds", *extra], rows)
+        ours = [num(mean), num(std), Cell(str(len(runs)) if runs else NA)] + \
+            [f(runs, v) for f in extra.values()]
+        label = [str(v) + (" (default)" if v == base else "")]
+        rows += compared(label, ours, published(v)) if published else [label + ["ours"] + [
+            c.text for c in ours]]
+    return Table(f"{title} ({method}, {level})", [dotted, "source", "last-5 avg", "std", "seeds",
+                                                 *extra], rows, note)
 
 
-def ablation_tables(ix: Index) -> list[Table]:
+def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
     def params(runs, v):
-        return f"+{ensemble_params(runs[0].cfg) / 1000:.0f}K" if runs else NA
-
-    one_member = _wall(ix.get("bagsac", "moderate", (("ensemble.num_members", 1),)))
+        return Cell(f"+{ensemble_params(runs[0].cfg) / 1000:.0f}K" if runs else NA)
 
     def train_time(runs, v):
-        wall = _wall(runs)
+        wall, one_member = _wall(runs), _wall(ix.get("bagsac", "moderate",
+                                                     (("ensemble.num_members", 1),)))
         if wall is None:
-            return NA
-        ratio = f" ({wall / one_member:.2f}x N=1)" if one_member else ""
-        return f"{wall:.0f} s{ratio}"
+            return NA_CELL
+        return Cell(f"{wall:.0f} s ({wall / one_member:.2f}x N=1)" if one_member else f"{wall:.0f} s")
 
     def best(runs, v):
-        return fmt(max(e["mean_return"] for r in runs for e in r.evals)) if runs else NA
+        return num(max(e["mean_return"] for r in runs for e in r.evals) if runs else None)
 
     def input_dim(runs, v):
-        return str(25 * int(v))
+        return Cell(str(25 * int(v)))
 
-    tables = [
-        ablation_table("Ablation: ensemble size", ix, "bagsac", "moderate", "ensemble.num_members",
-                       (1, 3, 5, 7), {"params": params, "train time": train_time}),
-        ablation_table("Ablation: history length", ix, "bagsac", "moderate", "pomdp.history_length",
-                       (1, 2, 3, 5), {"input dim": input_dim}),
-        ablation_table("Ablation: warmup", ix, "bagsac", "severe", "guidance.warmup_steps",
-                       (800, 2000, 3000, 5000), {"best eval": best}),
-        ablation_table("Ablation: lambda_max", ix, "bagsac", "moderate", "guidance.lambda_max",
-                       (0.1, 0.25, 0.5, 1.0)),
+    def paper_ensemble(n):
+        avg, kparams, time = paper.ABLATION_ENSEMBLE[n]
+        return [num(avg), NA_CELL, NA_CELL, Cell(f"+{kparams}K"), Cell(f"{time:.2f}x N=1")]
+
+    def paper_history(k):
+        avg, dim = paper.ABLATION_HISTORY[k]
+        return [num(avg), NA_CELL, NA_CELL, Cell(str(dim))]
+
+    def paper_warmup(w):
+        avg, std, top = paper.ABLATION_WARMUP[w]
+        return [num(avg), num(std), NA_CELL, num(top)]
+
+    def mode_table():
+        rows = []
+        for label, m in (("none (vanilla SAC)", "sac"), ("fixed (lambda=0.1)", "gsac"),
+                         ("threshold", "threshold"), ("adaptive (bagsac)", "bagsac")):
+            runs = ix.get(m, "moderate")
+            std = runs[0].within_std if len(runs) == 1 else seed_stats(runs)[1]
+            avg, paper_std = paper.ABLATION_MODE[m]
+            rows += compared([label], [num(seed_stats(runs)[0]), num(std),
+                                       Cell(str(len(runs)) if runs else NA)],
+                             [num(avg), num(paper_std), NA_CELL])
+        return Table("Ablation: guidance mode (moderate)",
+                     ["mode", "source", "last-5 avg", "std", "seeds"], rows,
+                     "Paper: Table tab:ablation_mode.")
+
+    def occlusion_table():
+        markov = (("pomdp.mean_burst_length", 5.0), ("pomdp.occlusion_mode", "markov"))
+        rows = [[m, score_cell(ix.get(m, "severe")).text,
+                 score_cell(ix.get(m, "severe", markov)).text,
+                 activity_cell(ix.get(m, "severe")), activity_cell(ix.get(m, "severe", markov))]
+                for m in ("bagsac", "bagsac-state", "linear")]
+        return Table("Ablation: i.i.d. vs Markov occlusion (severe, mean burst 5 steps)",
+                     ["method", "iid last-5", "markov last-5", "iid lambda-active steps",
+                      "markov lambda-active steps"], rows, no_paper)
+
+    no_paper = "The paper has no such ablation."
+    return [
+        lambda: ablation_table(
+            "Ablation: ensemble size", ix, "bagsac", "moderate", "ensemble.num_members",
+            (1, 3, 5, 7), {"params": params, "train time": train_time}, paper_ensemble,
+            "Paper: Table tab:ablation_ensemble (no std or seed count given)."),
+        lambda: ablation_table(
+            "Ablation: history length", ix, "bagsac", "moderate", "pomdp.history_length",
+            (1, 2, 3, 5), {"input dim": input_dim}, paper_history,
+            "Paper: Table tab:ablation_history (no std or seed count given)."),
+        lambda: ablation_table(
+            "Ablation: warmup", ix, "bagsac", "severe", "guidance.warmup_steps",
+            (800, 2000, 3000, 5000), {"best eval": best}, paper_warmup,
+            "Paper: Table tab:ablation_warmup, seed 42, runs separate from its multi-seed table "
+            "(its W=800 row is not its s42 bagsac score); here W=800 is the main bagsac run."),
+        lambda: ablation_table(
+            "Ablation: lambda_max", ix, "bagsac", "moderate", "guidance.lambda_max",
+            (0.1, 0.25, 0.5, 1.0), note=no_paper),
+        mode_table,
+        occlusion_table,
     ]
-    mode_rows = []
-    for label, m in (("none (vanilla SAC)", "sac"), ("fixed (lambda=0.1)", "gsac"),
-                     ("threshold", "threshold"), ("adaptive (bagsac)", "bagsac")):
-        runs = ix.get(m, "moderate")
-        std = runs[0].within_std if len(runs) == 1 else seed_stats(runs)[1]
-        mode_rows.append([label, fmt(seed_stats(runs)[0]), fmt(std), str(len(runs)) if runs else NA])
-    tables.append(Table("Ablation: guidance mode (moderate)", ["mode", "last-5 avg", "std", "seeds"],
-                        mode_rows))
-    markov = (("pomdp.mean_burst_length", 5.0), ("pomdp.occlusion_mode", "markov"))
-    occ_rows = []
-    for m in ("bagsac", "bagsac-state", "linear"):
-        occ_rows.append([m, score_cell(ix.get(m, "severe")), score_cell(ix.get(m, "severe", markov)),
-                         lambda_activity(ix.get(m, "severe")), lambda_activity(ix.get(m, "severe", markov))])
-    tables.append(Table("Ablation: i.i.d. vs Markov occlusion (severe, mean burst 5 steps)",
-                        ["method", "iid last-5", "markov last-5", "iid lambda-active steps",
-                         "markov lambda-active steps"], occ_rows))
-    return tables
 
 
 def _wall(runs: list[Run]) -> float | None:
     walls = [r.summary.get("train_seconds") for r in runs if r.summary.get("train_seconds")]
     return float(np.mean(walls)) if walls else None
+
+
+def tables_for(ix: Index) -> list[Table]:
+    """Every table of one setting, each naming the runs it came from."""
+    levels, methods = list(PAPER_LEVELS), list(ALL_METHODS)
+    builders: list[Callable[[], Table]] = [
+        lambda: main_table(ix, methods, levels),
+        *[lambda lv=lv: multiseed_table(ix, methods, lv) for lv in levels],
+        lambda: collision_table(ix, methods, levels),
+        lambda: activity_table(ix, [m for m in methods if m != "sac"], levels),
+        lambda: per_level_table("Driving: mean speed, collision rate, mean |jerk| (last-5 evals)",
+                                ix, methods, levels, driving_cell,
+                                "The paper gives no speed or jerk (its collision rates are above)."),
+        *ablation_builders(ix),
+    ]
+    tables = []
+    ix.take_used()
+    for build in builders:
+        table = build()
+        table.runs = ix.take_used()
+        tables.append(table)
+    return tables
 
 
 # ----------------------------------------------------------------------------- plots
@@ -331,119 +404,125 @@ def smooth(x: np.ndarray, window: int) -> np.ndarray:
     return np.convolve(x, kernel, mode="valid")
 
 
-def plot_all(ix: Index, levels, setting_name: str, out: Path) -> list[Path]:
+Series = list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]]  # label, x, y, ±band
+
+
+def learning_curves(ix: Index, level: str) -> Series:
+    series = []
+    for m in ALL_METHODS:
+        runs = ix.get(m, level)
+        if not runs:
+            continue
+        steps = sorted({e["env_step"] for r in runs for e in r.evals})
+        by_step = [{e["env_step"]: e["mean_return"] for e in r.evals} for r in runs]
+        table = np.array([[row.get(s, np.nan) for s in steps] for row in by_step], dtype=float)
+        series.append((f"{m} ({seeds_text(len(runs))})", np.asarray(steps, dtype=float),
+                       np.nanmean(table, axis=0), np.nanstd(table, axis=0)))
+    return series
+
+
+def trace_series(ix: Index, level: str, methods, column: str) -> Series:
+    """The first seed's trace column of each method, as a moving average."""
+    series = []
+    for m in methods:
+        runs = ix.get(m, level)
+        data = runs[0].column(column) if runs else np.empty((0, 2))
+        if len(data):
+            window = max(len(data) // 200, 1)
+            series.append((f"{m} (s{runs[0].seed})", smooth(data[:, 0], window),
+                           smooth(data[:, 1], window), None))
+    return series
+
+
+def plot_panels(title: str, panels: dict[str, Series], ylabel: str, path: Path,
+                log: bool = False) -> Path | None:
+    """One panel per level that has data (None when none has); legends below the axes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    paths = []
+    panels = {level: s for level, s in panels.items() if s}
+    if not panels:
+        return None
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.6), squeeze=False,
+                             layout="constrained")
+    fig.suptitle(title)
+    for ax, (level, series) in zip(axes[0], panels.items()):
+        for label, x, y, band in series:
+            line, = ax.plot(x, y, label=label)
+            if band is not None:
+                ax.fill_between(x, y - band, y + band, alpha=0.15, color=line.get_color())
+        ax.set_title(level)
+        ax.set_xlabel("env step (steps)")
+        ax.set_ylabel(ylabel)
+        if log:
+            ax.set_yscale("log")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2,
+                  frameon=False)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
-    def figure(title):
-        fig, axes = plt.subplots(1, len(levels), figsize=(5 * len(levels), 3.8), squeeze=False)
-        fig.suptitle(f"{title} — {setting_name}")
-        return fig, axes[0]
 
-    def save(fig, name):
-        fig.tight_layout()
-        path = out / f"{name}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+def plot_all(ix: Index, levels, setting_name: str, episodes: int, out: Path) -> list[Path]:
+    def per_level(make: Callable[[str], Series]) -> dict[str, Series]:
+        return {lv: make(lv) for lv in levels}
 
-    fig, axes = figure("Learning curves (eval return, mean ± std over seeds)")
-    for ax, lv in zip(axes, levels):
-        for m in ALL_METHODS:
-            runs = ix.get(m, lv)
-            if not runs:
-                continue
-            steps = sorted({e["env_step"] for r in runs for e in r.evals})
-            table = np.array([[next((e["mean_return"] for e in r.evals if e["env_step"] == s), np.nan)
-                               for s in steps] for r in runs])
-            mean, std = np.nanmean(table, axis=0), np.nanstd(table, axis=0)
-            ax.plot(steps, mean, label=f"{m} ({len(runs)})")
-            ax.fill_between(steps, mean - std, mean + std, alpha=0.15)
-        ax.set_title(lv)
-        ax.set_xlabel("env step")
-        ax.set_ylabel("eval return")
-        if ax.lines:
-            ax.legend(fontsize=7)
-    save(fig, "learning_curves")
-
-    def series_plot(title, name, methods, column, log):
-        fig, axes = figure(title)
-        for ax, lv in zip(axes, levels):
-            for m in methods:
-                runs = ix.get(m, lv)
-                if not runs:
-                    continue
-                r = runs[0]
-                data = getattr(r, column)
-                if len(data) == 0:
-                    continue
-                window = max(len(data) // 200, 1)
-                ax.plot(smooth(data[:, 0], window), smooth(data[:, 1], window),
-                        label=f"{m} (s{r.seed})")
-            ax.set_title(lv)
-            ax.set_xlabel("env step")
-            if log and ax.lines:
-                ax.set_yscale("log")
-            if ax.lines:
-                ax.legend(fontsize=7)
-        save(fig, name)
-
-    series_plot("lambda_t (moving average)", "lambda", ("bagsac", "threshold", "linear", "bagsac-state"),
-                "lam", False)
-    series_plot("Ensemble disagreement u_t (log scale, moving average)", "disagreement",
-                ("gsac", "bagsac", "threshold", "bagsac-state"), "u", True)
-    series_plot("lambda_t: ensemble target obs vs state", "target_lambda", ("bagsac", "bagsac-state"),
-                "lam", False)
-    return paths
+    plots = [
+        (f"Learning curves, mean ± std over seeds — {setting_name}",
+         per_level(lambda lv: learning_curves(ix, lv)),
+         f"eval return (reward, mean of {episodes} episodes)", "learning_curves", False),
+        (f"lambda_t (moving average) — {setting_name}",
+         per_level(lambda lv: trace_series(ix, lv, ("bagsac", "threshold", "linear",
+                                                     "bagsac-state"), "lambda")),
+         "lambda_t (weight, unitless)", "lambda", False),
+        (f"Ensemble disagreement u_t (log scale, moving average) — {setting_name}",
+         per_level(lambda lv: trace_series(ix, lv, ("gsac", "bagsac", "threshold",
+                                                     "bagsac-state"), "u")),
+         "u_t (obs units²)", "disagreement", True),
+        (f"lambda_t, ensemble target obs vs state (moving average) — {setting_name}",
+         per_level(lambda lv: trace_series(ix, lv, ("bagsac", "bagsac-state"), "lambda")),
+         "lambda_t (weight, unitless)", "target_lambda", False),
+    ]
+    paths = [plot_panels(title, panels, ylabel, out / f"{name}.png", log)
+             for title, panels, ylabel, name, log in plots]
+    return [p for p in paths if p is not None]
 
 
 # ----------------------------------------------------------------------------- main
 
 
 def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False) -> str:
-    runs = load_runs(runs_dir, partial)
+    found = scan(runs_dir)
+    runs = [r for r in found if r.usable(partial)]
+    failed = sorted(r.run_id for r in found if r.failed)
+    unfinished = sorted(r.run_id for r in found if not r.finished and not partial)
     out.mkdir(parents=True, exist_ok=True)
+    parts = [f"# Report: {len(runs)} runs under {runs_dir}\n"]
+    if failed:
+        parts.append(f"Failed runs left out: {', '.join(failed)}\n")
+    if unfinished:
+        parts.append(f"Unfinished runs left out (--partial keeps them): {', '.join(unfinished)}\n")
     if not runs:
-        text = f"No runs with evaluations under {runs_dir}.\n"
-        (out / "report.md").write_text(text)
-        return text
+        parts.append(f"No runs with evaluations under {runs_dir}.\n")
     by_setting: dict[tuple[str, int, int, int], list[Run]] = defaultdict(list)
     for r in runs:
         by_setting[r.setting].append(r)
-    parts = [f"# Report: {len(runs)} runs under {runs_dir}\n"]
     for (env_id, steps, every, episodes), setting_runs in sorted(by_setting.items()):
         name = f"{env_id}, {steps} steps, eval every {every} steps on {episodes} episodes"
-        tag = f"{env_id}-{steps}-ev{every}x{episodes}"
         ix = Index(setting_runs)
-        levels = [lv for lv in PAPER_LEVELS]
-        methods = [m for m in ALL_METHODS]
-        tables = [main_table(ix, methods, levels)]
-        tables += [multiseed_table(ix, methods, lv) for lv in levels]
-        tables.append(per_level_table(
-            "Collision rate (last-5 evals)", ix, methods, levels,
-            lambda rs: fmt(None if mean_last(rs, "collision_rate") is None
-                           else 100 * mean_last(rs, "collision_rate"), 1, "%")))
-        tables.append(per_level_table(
-            "Steps with lambda_t > lambda_min + 0.01 (count, % of the run; mean over seeds)", ix,
-            [m for m in methods if m != "sac"], levels, lambda_activity))
-        tables.append(per_level_table("Driving: mean speed, collision rate, mean |jerk| (last-5 evals)",
-                                      ix, methods, levels, driving_cell))
-        tables += ablation_tables(ix)
         parts.append(f"## {name}\n")
         if ix.repeats:
             parts.append(f"Older repeats of a cell and seed left out: {', '.join(sorted(ix.repeats))}\n")
-        setting_dir = out / tag
+        setting_dir = out / f"{env_id}-{steps}-ev{every}x{episodes}"
         setting_dir.mkdir(parents=True, exist_ok=True)
-        for i, table in enumerate(tables):
+        for i, table in enumerate(tables_for(ix)):
             parts.append(table.markdown())
             slug = "".join(c if c.isalnum() else "_" for c in table.title.lower()).strip("_")[:60]
             table.write_csv(setting_dir / f"{i:02d}_{slug}.csv")
         if plots:
-            for path in plot_all(ix, levels, name, setting_dir):
+            for path in plot_all(ix, PAPER_LEVELS, name, episodes, setting_dir):
                 parts.append(f"![{path.stem}]({path.relative_to(out)})\n")
     text = "\n".join(parts)
     (out / "report.md").write_text(text)
@@ -451,8 +530,12 @@ def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False)
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m experiments.report", description=__doc__)
-    parser.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    parser = argparse.ArgumentParser(prog="python -m experiments.report", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--runs-dir", type=Path, default=Path("runs"), help="full run directories")
+    source.add_argument("--results", type=Path, dest="runs_dir",
+                        help="compact results (experiments.export) instead of runs/")
     parser.add_argument("--out", type=Path, default=None, help="default: <runs-dir>/report")
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--partial", action="store_true", help="include unfinished runs")

@@ -12,7 +12,8 @@ import pytest
 
 from common.config import preset, set_field
 from experiments.grids import GRIDS, grid
-from experiments.report import load_runs, report
+from experiments.report import report
+from experiments.runs import load_runs
 
 
 def test_grids_hold_the_paper_protocol():
@@ -37,26 +38,36 @@ def test_grids_hold_the_paper_protocol():
 
 
 def write_run(root: Path, method: str, level: str, seed: int, returns, collisions=None,
-              lambdas=None, steps=15_000, finished=True, overrides=(), train_seconds=None):
+              lambdas=None, steps=15_000, finished=True, overrides=(), train_seconds=None,
+              log_every=None, status=None) -> Path:
+    """A synthetic run directory: serial, or cluster-style (a step record every `log_every`
+    env steps, no serial.rrd) when `log_every` is given."""
     cfg = preset(method, level, "highway-v0", seed, steps)
     for dotted, value in overrides:
         set_field(cfg, dotted, value)
     cfg.run_id = f"{method}-{level}-s{seed}" + "".join(f"-{v}" for _, v in overrides)
+    if log_every:
+        cfg.train.log_every = log_every
     run_dir = root / cfg.run_id
     run_dir.mkdir(parents=True)
     (run_dir / "config.json").write_text(json.dumps(cfg.to_dict()))
-    (run_dir / "serial.rrd").write_bytes(b"")
+    (run_dir / ("learner-0.rrd" if log_every else "serial.rrd")).write_bytes(b"")
     lines = []
     for i, lam in enumerate(lambdas or []):
-        lines.append({"kind": "step", "env_step": i, "wall": 0, "lambda": lam, "u": 0.1})
+        step = (i + 1) * log_every if log_every else i
+        lines.append({"kind": "step", "env_step": step, "wall": 0, "lambda": lam, "u": 0.1 + i,
+                      "u_lo": 0.05, "u_hi": 0.5})
     for i, ret in enumerate(returns):
         lines.append({"kind": "eval", "env_step": 1500 * (i + 1), "wall": 0, "mean_return": ret,
                       "collision_rate": (collisions or [0.0] * len(returns))[i],
                       "mean_speed": 25.0, "mean_abs_jerk": 1.0, "returns": [ret] * 5})
     if finished:
-        lines.append({"kind": "summary", "env_step": steps, "wall": 0,
-                      "train_seconds": train_seconds})
+        summary = {"run_id": cfg.run_id, "train_seconds": train_seconds,
+                   **({"status": status} if status else {})}
+        lines.append({"kind": "summary", "env_step": steps, "wall": 0, **summary})
+        (run_dir / "summary.json").write_text(json.dumps(summary))
     (run_dir / "metrics.jsonl").write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    return run_dir
 
 
 def test_report_tables_match_hand_computed_values(tmp_path):
@@ -67,14 +78,12 @@ def test_report_tables_match_hand_computed_values(tmp_path):
     write_run(tmp_path, "bagsac", "mild", 42, [10, 20, 30, 40, 50],
               lambdas=[0.5] * 800 + [0.01] * 150 + [0.3] * 50)
     text = report(tmp_path, tmp_path / "out", plots=False)
-    rows = {line.split(" | ")[0].strip("| "): line for line in text.splitlines()
-            if line.startswith("| fixed") or line.startswith("| bagsac ")}
     assert "100.0 ± 16.3 (3 seeds)" in text
-    assert "| fixed | 100.0 | 120.0 | 80.0 | 100.0 | 16.3 | 80.0 |" in text  # multi-seed severe
+    assert "| fixed | ours | 100.0 | 120.0 | 80.0 | 100.0 | 16.3 | 80.0 |" in text  # multi-seed
     assert "30.0 ± 14.1 (1 seed)" in text  # one seed: std over its last 5 evals
-    assert "| fixed | n/a | n/a | 6.7% |" in text  # collision: (0 + 20 + 0) / 3
-    assert "850 (85.0%)" in text  # lambda > 0.02 on 800 + 50 of 1000 logged steps
-    assert "| sac | n/a | n/a | n/a |" in text
+    assert "| fixed | ours | n/a | n/a | 6.7% |" in text  # collision: (0 + 20 + 0) / 3
+    assert "| bagsac | mild | s42 | 850 (85.0%) | exact |" in text  # lambda > 0.02 on 800 + 50
+    assert "| sac | ours | n/a | n/a | n/a |" in text
     csvs = sorted((tmp_path / "out").glob("*/*.csv"))
     assert csvs and "fixed" in csvs[0].read_text()
     assert len(load_runs(tmp_path)) == 4
@@ -87,9 +96,11 @@ def test_ensemble_ablation_rows_with_params_and_relative_time(tmp_path):
                   train_seconds=seconds)
     text = report(tmp_path, tmp_path / "o", plots=False)
     # 5 members of 77 -> 64 -> 64 -> 25: 10,777 parameters each
-    assert "| 5 (default) | 5.0 | 0.0 | 1 | +54K | 125 s (1.25x N=1) |" in text
-    assert "| 1 | 1.0 | 0.0 | 1 | +11K | 100 s (1.00x N=1) |" in text
-    assert "| 7 | n/a | n/a | n/a | n/a | n/a |" in text
+    assert "| 5 (default) | ours | 5.0 | 0.0 | 1 | +54K | 125 s (1.25x N=1) |" in text
+    assert "| 1 | ours | 1.0 | 0.0 | 1 | +11K | 100 s (1.00x N=1) |" in text
+    assert "| 7 | ours | n/a | n/a | n/a | n/a | n/a |" in text
+    assert "| 5 (default) | paper | 126.6 | n/a | n/a | +82K | 1.25x N=1 |" in text
+    assert "| 5 (default) | Δ | -121.6 | n/a | n/a | n/a | n/a |" in text
 
 
 def test_a_repeated_seed_counts_once_newest_first(tmp_path):
@@ -101,13 +112,13 @@ def test_a_repeated_seed_counts_once_newest_first(tmp_path):
     for d in (tmp_path / "b").iterdir():
         d.rename(tmp_path / d.name)
     text = report(tmp_path, tmp_path / "o", plots=False)
-    assert "| gsac | 30.0 ± 0.0 (1 seed)" in text and "left out: old-gsac-mild-s42" in text
+    assert "| gsac | ours | 30.0 ± 0.0 (1 seed)" in text and "left out: old-gsac-mild-s42" in text
 
 
 def test_unfinished_runs_are_left_out_unless_asked(tmp_path):
     write_run(tmp_path, "linear", "mild", 42, [10.0] * 5, finished=False)
     assert load_runs(tmp_path) == []
-    assert "| linear | 10.0 ± 0.0 (1 seed)" in report(tmp_path, tmp_path / "o", plots=False,
+    assert "| linear | ours | 10.0 ± 0.0 (1 seed)" in report(tmp_path, tmp_path / "o", plots=False,
                                                        partial=True)
 
 
@@ -145,7 +156,7 @@ def test_smoke_grid_interrupted_resumed_and_reported(tmp_path):
         evals = [json.loads(l) for l in (runs / spec.run_id / "metrics.jsonl").read_text().splitlines()
                  if '"kind": "eval"' in l]
         last = [e["mean_return"] for e in evals][-5:]
-        assert f"| {spec.method} | {np.mean(last):.1f} ± {np.std(last):.1f} (1 seed" in text
+        assert f"| {spec.method} | ours | {np.mean(last):.1f} ± {np.std(last):.1f} (1 seed" in text
     pngs = {p.name for p in (tmp_path / "report").glob("*/*.png")}
     assert pngs == {"learning_curves.png", "lambda.png", "disagreement.png", "target_lambda.png"}
 
