@@ -6,15 +6,14 @@ small enough to commit, from which `experiments.report --results` gives the same
 - `evals.jsonl`: every eval record of its metrics.jsonl, by env step;
 - `trace.csv`: header `env_step,lambda,u,u_lo,u_hi`, at most 2,000 step records evenly spaced
   over the run (first and last kept), values to 4 significant digits. An empty cell repeats
-  the value above it (constants such as u_lo, u_hi after calibration or a fixed lambda are
-  written once); `nan` is no value (u without an ensemble, u_lo/u_hi before calibration),
-  and so is an empty cell in the first row: read it with `pandas.read_csv(...).ffill()`;
-- `meta.json`: `serial` (one step record per env step), `made` (the source config.json's
-  mtime, which orders repeats of a run), `step_records` (how many the trace was sampled
-  from) and `lambda_activity` (count, share, active_records, records, scaled; null without
-  step records): steps with lambda_t > lambda_min + 0.01 from every step record before
-  downsampling, exact for serial runs and scaled to the run length for cluster runs
-  (experiments.runs.lambda_activity).
+  the value above it, so constants (a fixed lambda, u_lo and u_hi after calibration) are
+  written once; `nan`, or an empty cell with no value above, is no value (u without an
+  ensemble, u_lo/u_hi before calibration). With pandas: `read_csv(path).ffill()`;
+- `meta.json`: `made` (the source config.json's mtime, which orders repeats of a run),
+  `step_records` (how many step records the trace was sampled from) and `lambda_activity`
+  (count, share, active_records, records, scaled; null without step records): the steps
+  with lambda_t > lambda_min + 0.01, from every step record before downsampling; exact for
+  serial runs, scaled to the run length for cluster runs (experiments.runs.lambda_activity).
 
 Episode records are not exported (over a thousand in a 50K-step run; the report reads none).
 A run without summary.json (unfinished) or whose summary says `"status": "failed"` is refused
@@ -77,7 +76,7 @@ def export_run(run_dir: Path, out: Path) -> Path:
         shutil.copyfile(run_dir / name, tmp / name)
     (tmp / EVALS).write_text("".join(json.dumps(e) + "\n" for e in run.evals))
     (tmp / TRACE).write_text(trace_csv(downsample(run.trace)))
-    meta = {"serial": run.serial, "made": run.made, "step_records": len(run.trace),
+    meta = {"made": run.made, "step_records": len(run.trace),
             "lambda_activity": asdict(run.activity) if run.activity else None}
     (tmp / META).write_text(json.dumps(meta, indent=2) + "\n")
     dest = out / run.run_id

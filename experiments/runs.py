@@ -66,7 +66,6 @@ class Run:
     evals: list[dict[str, Any]]
     trace: np.ndarray  # (n, 5): TRACE_COLUMNS, NaN where a record has no value
     activity: LambdaActivity | None
-    serial: bool
     made: float  # when the run started (its config file's mtime)
     summary: dict[str, Any] = field(default_factory=dict)  # summary.json, {} while unfinished
 
@@ -151,9 +150,9 @@ def _load_full(run_dir: Path, cfg: RunConfig) -> Run:
             rows.append([_number(r.get(c)) for c in TRACE_COLUMNS])
     evals.sort(key=lambda e: e["env_step"])
     trace = np.asarray(rows, dtype=float).reshape(-1, len(TRACE_COLUMNS))
-    serial = (run_dir / "serial.rrd").exists()
-    activity = lambda_activity(trace[:, 1], cfg.guidance.lambda_min, cfg.train.total_steps, serial)
-    return Run(run_dir.name, cfg, evals, trace, activity, serial,
+    activity = lambda_activity(trace[:, 1], cfg.guidance.lambda_min, cfg.train.total_steps,
+                               serial=(run_dir / "serial.rrd").exists())
+    return Run(run_dir.name, cfg, evals, trace, activity,
                (run_dir / "config.json").stat().st_mtime, _read_json(run_dir / "summary.json"))
 
 
@@ -170,7 +169,7 @@ def _load_compact(run_dir: Path, cfg: RunConfig, meta: dict[str, Any]) -> Run:
     evals = [json.loads(line) for line in (run_dir / EVALS).read_text().splitlines() if line]
     trace = read_trace(run_dir / TRACE)
     activity = LambdaActivity(**meta["lambda_activity"]) if meta.get("lambda_activity") else None
-    return Run(run_dir.name, cfg, evals, trace, activity, meta["serial"], meta["made"],
+    return Run(run_dir.name, cfg, evals, trace, activity, meta["made"],
                _read_json(run_dir / "summary.json"))
 
 
