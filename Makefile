@@ -16,8 +16,9 @@ RUN_FLAGS = --method $(METHOD) --level $(LEVEL) --env $(ENV) --seed $(SEED) --st
 
 GRID ?= smoke
 JOBS ?= 1
+RESULTS ?=
 
-.PHONY: install test up down status view train experiment report bench clean
+.PHONY: install test up down status view train experiment report export bench clean
 
 # Idempotent and silent once installed; reinstalls when pyproject.toml changes.
 install: $(STAMP)
@@ -59,9 +60,16 @@ train: install
 experiment: install
 	$(PY) -m experiments.sweep $(GRID) --jobs $(JOBS) $(ARGS)
 
-# The paper's tables (Markdown + CSV) and plots (PNG) from everything under runs/.
+# The paper's tables (Markdown + CSV) and plots (PNG), ours beside the paper's numbers, from
+# everything under runs/, or from compact results with `make report RESULTS=results`.
 report: install
-	$(PY) -m experiments.report $(ARGS)
+	$(PY) -m experiments.report $(if $(RESULTS),--results $(RESULTS)) $(ARGS)
+
+# Compact copies of finished runs (RUN=<id> or RUN="<id> <id>..."; default the current run)
+# into results/ (or RESULTS=<dir>), small enough to commit.
+export: install
+	@test -n "$(RUN)" || { echo "no run: make export RUN=<run id>"; exit 1; }
+	$(PY) -m experiments.export $(addprefix runs/,$(RUN)) --out $(or $(RESULTS),results)
 
 # Simulation, update and training throughput (serial vs cluster), side by side in one run;
 # writes bench-results/bench.json and bench.png, e.g. `make bench ARGS="--only sim"`.

@@ -122,6 +122,11 @@ class Index:
         self.used.update(r.run_id for r in runs)
         return runs
 
+    def variants(self, method: str, level: str) -> list[tuple]:
+        """The variants with runs of `method` at `level`, the preset's (()) first."""
+        return sorted((v for m, lv, v in self.groups if (m, lv) == (method, level)),
+                      key=lambda v: (v != (), repr(v)))
+
     def take_used(self) -> list[str]:
         used, self.used = sorted(self.used), set()
         return used
@@ -220,22 +225,31 @@ def activity_text(a: LambdaActivity) -> str:
     return f"{'~' if a.scaled else ''}{a.count:.0f} ({100 * a.share:.1f}%)"
 
 
+def variant_text(variant: tuple) -> str:
+    return ", ".join(f"{k.split('.')[-1]}={v}" for k, v in variant) or "preset"
+
+
 def activity_table(ix: Index, methods, levels) -> Table:
     rows = []
     for m in methods:
         for lv in levels:
-            for r in ix.get(m, lv):
-                a, p = r.activity, paper.LAMBDA_ACTIVITY.get((m, lv, r.seed))
-                how = NA if a is None else (
-                    f"scaled ({a.active_records} of {a.records} records)" if a.scaled else "exact")
-                delta = NA if a is None or p is None else f"{100 * (a.share - p.share):+.1f}"
-                rows.append([m, lv, f"s{r.seed}", activity_text(a) if a else NA, how,
-                             f"~{p.count:.0f} ({100 * p.share:.1f}%)" if p else NA, delta])
+            for variant in ix.variants(m, lv):
+                for r in ix.get(m, lv, variant):
+                    a = r.activity
+                    p = None if variant else paper.LAMBDA_ACTIVITY.get((m, lv, r.seed))
+                    how = NA if a is None else (f"scaled ({a.active_records} of {a.records} "
+                                                f"records)" if a.scaled else "exact")
+                    delta = NA if a is None or p is None else f"{100 * (a.share - p.share):+.1f}"
+                    rows.append([m, lv, variant_text(variant), f"s{r.seed}",
+                                 activity_text(a) if a else NA, how,
+                                 f"~{p.count:.0f} ({100 * p.share:.1f}%)" if p else NA, delta])
     return Table("Steps with lambda_t > lambda_min + 0.01 (count, % of the run), per run",
-                 ["method", "level", "seed", "ours", "counted", "paper", "Δ share (pp)"], rows,
+                 ["method", "level", "variant", "seed", "ours", "counted", "paper",
+                  "Δ share (pp)"], rows,
                  "Exact: serial run, one step record per env step. Scaled (~): cluster run, one "
                  "record every train.log_every updates, count = share of records x run length. "
-                 "Paper: Sec. 4.4 text (severe: seed 42; mild/moderate: seed not named).")
+                 "Paper: Sec. 4.4 text (severe: seed 42; mild/moderate: seed not named), for "
+                 "the preset only.")
 
 
 def activity_cell(runs: list[Run]) -> str:
@@ -300,7 +314,8 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
                                                      (("ensemble.num_members", 1),)))
         if wall is None:
             return NA_CELL
-        return Cell(f"{wall:.0f} s ({wall / one_member:.2f}x N=1)" if one_member else f"{wall:.0f} s")
+        ratio = f" ({wall / one_member:.2f}x N=1)" if one_member else ""
+        return Cell(f"{wall:.0f} s{ratio}")
 
     def best(runs, v):
         return num(max(e["mean_return"] for r in runs for e in r.evals) if runs else None)
@@ -382,7 +397,8 @@ def tables_for(ix: Index) -> list[Table]:
         lambda: activity_table(ix, [m for m in methods if m != "sac"], levels),
         lambda: per_level_table("Driving: mean speed, collision rate, mean |jerk| (last-5 evals)",
                                 ix, methods, levels, driving_cell,
-                                "The paper gives no speed or jerk (its collision rates are above)."),
+                                "The paper gives no speed or jerk (its collision rates are "
+                                "above)."),
         *ablation_builders(ix),
     ]
     tables = []
@@ -470,18 +486,18 @@ def plot_all(ix: Index, levels, setting_name: str, episodes: int, out: Path) -> 
         return {lv: make(lv) for lv in levels}
 
     plots = [
-        (f"Learning curves, mean ± std over seeds — {setting_name}",
+        (f"Learning curves, mean ± std over seeds\n{setting_name}",
          per_level(lambda lv: learning_curves(ix, lv)),
          f"eval return (reward, mean of {episodes} episodes)", "learning_curves", False),
-        (f"lambda_t (moving average) — {setting_name}",
+        (f"lambda_t (moving average)\n{setting_name}",
          per_level(lambda lv: trace_series(ix, lv, ("bagsac", "threshold", "linear",
                                                      "bagsac-state"), "lambda")),
          "lambda_t (weight, unitless)", "lambda", False),
-        (f"Ensemble disagreement u_t (log scale, moving average) — {setting_name}",
+        (f"Ensemble disagreement u_t (log scale, moving average)\n{setting_name}",
          per_level(lambda lv: trace_series(ix, lv, ("gsac", "bagsac", "threshold",
                                                      "bagsac-state"), "u")),
          "u_t (obs units²)", "disagreement", True),
-        (f"lambda_t, ensemble target obs vs state (moving average) — {setting_name}",
+        (f"lambda_t, ensemble target obs vs state (moving average)\n{setting_name}",
          per_level(lambda lv: trace_series(ix, lv, ("bagsac", "bagsac-state"), "lambda")),
          "lambda_t (weight, unitless)", "target_lambda", False),
     ]
@@ -514,7 +530,8 @@ def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False)
         ix = Index(setting_runs)
         parts.append(f"## {name}\n")
         if ix.repeats:
-            parts.append(f"Older repeats of a cell and seed left out: {', '.join(sorted(ix.repeats))}\n")
+            parts.append(f"Older repeats of a cell and seed left out: "
+                         f"{', '.join(sorted(ix.repeats))}\n")
         setting_dir = out / f"{env_id}-{steps}-ev{every}x{episodes}"
         setting_dir.mkdir(parents=True, exist_ok=True)
         for i, table in enumerate(tables_for(ix)):

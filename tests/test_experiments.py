@@ -39,9 +39,9 @@ def test_grids_hold_the_paper_protocol():
 
 def write_run(root: Path, method: str, level: str, seed: int, returns, collisions=None,
               lambdas=None, steps=15_000, finished=True, overrides=(), train_seconds=None,
-              log_every=None, status=None) -> Path:
+              log_every=None, status=None, us=None, calibration=(0.05, 0.5)) -> Path:
     """A synthetic run directory: serial, or cluster-style (a step record every `log_every`
-    env steps, no serial.rrd) when `log_every` is given."""
+    env steps, no serial.rrd) when `log_every` is given; `us` are the steps' u_t."""
     cfg = preset(method, level, "highway-v0", seed, steps)
     for dotted, value in overrides:
         set_field(cfg, dotted, value)
@@ -55,8 +55,9 @@ def write_run(root: Path, method: str, level: str, seed: int, returns, collision
     lines = []
     for i, lam in enumerate(lambdas or []):
         step = (i + 1) * log_every if log_every else i
-        lines.append({"kind": "step", "env_step": step, "wall": 0, "lambda": lam, "u": 0.1 + i,
-                      "u_lo": 0.05, "u_hi": 0.5})
+        lines.append({"kind": "step", "env_step": step, "wall": 0, "lambda": lam,
+                      "u": 0.1 + i if us is None else us[i], "u_lo": calibration[0],
+                      "u_hi": calibration[1]})
     for i, ret in enumerate(returns):
         lines.append({"kind": "eval", "env_step": 1500 * (i + 1), "wall": 0, "mean_return": ret,
                       "collision_rate": (collisions or [0.0] * len(returns))[i],
@@ -82,7 +83,7 @@ def test_report_tables_match_hand_computed_values(tmp_path):
     assert "| fixed | ours | 100.0 | 120.0 | 80.0 | 100.0 | 16.3 | 80.0 |" in text  # multi-seed
     assert "30.0 ± 14.1 (1 seed)" in text  # one seed: std over its last 5 evals
     assert "| fixed | ours | n/a | n/a | 6.7% |" in text  # collision: (0 + 20 + 0) / 3
-    assert "| bagsac | mild | s42 | 850 (85.0%) | exact |" in text  # lambda > 0.02 on 800 + 50
+    assert "| bagsac | mild | preset | s42 | 850 (85.0%) | exact |" in text  # lambda > 0.02 on 800 + 50
     assert "| sac | ours | n/a | n/a | n/a |" in text
     csvs = sorted((tmp_path / "out").glob("*/*.csv"))
     assert csvs and "fixed" in csvs[0].read_text()

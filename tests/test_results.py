@@ -16,16 +16,18 @@ from experiments.runs import load_run
 from tests.test_experiments import write_run
 
 EXPORT_FILES = {"config.json", "summary.json", "evals.jsonl", "trace.csv", "meta.json"}
-MAX_EXPORT_BYTES = 80_000  # "tens of KB" for a paper-length run
+MAX_EXPORT_BYTES = 70_000  # "tens of KB" for a paper-length run
 
 
 def paper_length_run(root: Path) -> Path:
-    """A serial 50K-step run with a step record every step and 33 evaluations."""
+    """A serial 50K-step run with a step record every step and 33 evaluations; lambda_t decays
+    to lambda_min, u_t is noisy, u_lo and u_hi are fixed by calibration."""
     rng = np.random.default_rng(0)
     lam = np.clip(0.5 * np.exp(-np.arange(50_000) / 800) + 0.01 + rng.normal(0, 0.003, 50_000),
                   0.01, 0.5)
     return write_run(root, "bagsac", "severe", 42, list(rng.normal(100, 20, 33)),
-                     lambdas=list(lam), steps=50_000)
+                     lambdas=list(lam), steps=50_000, us=list(rng.lognormal(-7, 1, 50_000)),
+                     calibration=(0.000987654321, 0.0123456789))
 
 
 def test_export_is_small_and_downsampled(tmp_path):
@@ -58,8 +60,8 @@ def test_lambda_activity_is_exact_for_serial_runs_from_every_record(tmp_path):
     assert activity == {"count": 7.0, "share": 7 / 50_000, "active_records": 7,
                         "records": 50_000, "scaled": False}
     for source in (tmp_path / "runs", tmp_path / "results"):
-        assert "| bagsac | severe | s42 | 7 (0.0%) | exact |" in report(source, tmp_path / "o",
-                                                                       plots=False)
+        text = report(source, tmp_path / "o", plots=False)
+        assert "| bagsac | severe | preset | s42 | 7 (0.0%) | exact |" in text
 
 
 def test_lambda_activity_of_a_cluster_run_is_scaled_by_its_logging_interval(tmp_path):
@@ -71,7 +73,8 @@ def test_lambda_activity_of_a_cluster_run_is_scaled_by_its_logging_interval(tmp_
     assert full.activity.scaled
     assert (full.activity.count, full.activity.share) == (300.0, 0.3)
     text = report(tmp_path / "runs", tmp_path / "o", plots=False)
-    row = "| bagsac | severe | s42 | ~300 (30.0%) | scaled (30 of 100 records) | ~2800 (5.6%) | +24.4 |"
+    row = ("| bagsac | severe | preset | s42 | ~300 (30.0%) | scaled (30 of 100 records) "
+           "| ~2800 (5.6%) | +24.4 |")
     assert row in text
     export_run(run_dir, tmp_path / "results")
     assert row in report(tmp_path / "results", tmp_path / "o2", plots=False)
@@ -83,7 +86,8 @@ def test_cv_is_std_over_mean_beside_the_paper(tmp_path):
         write_run(tmp_path, "fixed", "severe", seed, [score] * 5)
     text = report(tmp_path, tmp_path / "o", plots=False)
     assert "| fixed | ours | n/a | n/a | 200.0 ± 32.7 (3 seeds) |" in text
-    assert "| fixed | paper | 138.2 ± 8.5 (3 seeds) | 121.7 ± 13.9 (3 seeds) | 96.2 ± 28.7 (3 seeds) |" in text
+    assert ("| fixed | paper | 138.2 ± 8.5 (3 seeds) | 121.7 ± 13.9 (3 seeds) "
+            "| 96.2 ± 28.7 (3 seeds) |") in text
     assert "| fixed | Δ | n/a | n/a | +103.8 |" in text
     assert "| fixed | ours | 200.0 | 240.0 | 160.0 | 200.0 | 16.3 | 160.0 |" in text
     assert "| fixed | paper | 55.6 | 115.8 | 117.3 | 96.2 | 29.8 | 55.6 |" in text
@@ -110,7 +114,7 @@ def test_every_published_number_is_beside_ours(tmp_path):
             " | ".join(cells) + " |"
     assert paper_row("fixed", "Collision rate") == "| fixed | paper | 17.8% | 20.9% | 26.7% |"
     assert "| bagsac | ours | n/a | n/a | 50.0% |" in text
-    assert "| bagsac | severe | s42 | 100 (10.0%) | exact | ~2800 (5.6%) | +4.4 |" in text
+    assert "| bagsac | severe | preset | s42 | 100 (10.0%) | exact | ~2800 (5.6%) | +4.4 |" in text
     for n, (avg, kparams, time) in paper.ABLATION_ENSEMBLE.items():
         assert f"| {avg:.1f} | n/a | n/a | +{kparams}K | {time:.2f}x N=1 |" in \
             paper_row(f"{n}" + (" (default)" if n == 5 else ""), "Ablation: ensemble size")
@@ -156,6 +160,7 @@ def test_report_from_results_equals_report_from_runs(tmp_path):
         export_run(run_dir, results)
     ours, theirs = report(runs, tmp_path / "a"), report(results, tmp_path / "b")
     assert "left out: z-repeat-gsac-mild-s42" in ours and "| gsac | ours | 30.0 ± 0.0" in ours
+    assert "| bagsac | moderate | num_members=1 | s42 | n/a |" in ours
     assert ours.replace(str(runs), "DIR") == theirs.replace(str(results), "DIR")
     csvs = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*.csv"))
     assert len(csvs) == 13
