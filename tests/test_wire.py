@@ -64,6 +64,8 @@ def test_every_schema_round_trips(schemas):
         (schemas.weights, {"sender": "l", "policy_version": 5, "env_step": 9}, weights),
         (schemas.lam, {"sender": "e", "env_step": 1, "lambda": 0.5, "u": 0.1, "u_lo": None,
                        "u_hi": None, "calibrated": False}, {}),
+        (schemas.lam, {"sender": "e", "env_step": 900, "lambda": 0.5, "u": None, "u_lo": None,
+                       "u_hi": None, "calibrated": False}, {}),  # an ensemble that just joined
         (schemas.progress, {"sender": "l", "env_step": 1, "updates": 0, "policy_version": 0,
                             "lambda": 0.5, "updates_per_s": 0.0, "env_steps_per_s": 1.0,
                             "done": False, "inserted": {"actor-0": 1}}, {}),
@@ -72,7 +74,8 @@ def test_every_schema_round_trips(schemas):
                            "policy_version": 0}, {}),
         (schemas.eval, {"sender": "a", "env_step": 3, "mean_return": 1.0, "std_return": 0.0,
                         "collision_rate": 0.0, "mean_speed": 1.0, "mean_length": 2.0,
-                        "mean_abs_jerk": 0.5, "policy_version": 1}, {"returns": np.ones(5)}),
+                        "mean_abs_jerk": 0.5, "policy_version": 1, "seconds": 2.5},
+         {"returns": np.ones(5)}),
         (schemas.control, {"sender": "c", "command": "stop", "reason": "test"}, {}),
     ]
     for schema, scalars, arrays in cases:
