@@ -7,6 +7,7 @@ build their components from a `RunConfig`; `validate()` names the offending fiel
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import json
 import math
 import types
@@ -26,6 +27,7 @@ OCCLUSION_MODES = ("iid", "markov")
 GUIDANCE_MODES = ("none", "fixed", "linear", "adaptive", "threshold")
 ENSEMBLE_TARGETS = ("obs", "state")
 KINEMATIC_FEATURES = ("presence", "x", "y", "vx", "vy")
+FASTSIM_HIGHWAY_ENV = "1.12.1"  # the highway-env release common.fastsim mirrors bit for bit
 ACTION_DIM = 2
 
 
@@ -41,6 +43,7 @@ class EnvConfig:
     policy_frequency: int = 5
     observed_vehicles: int = 5
     highway_config: dict[str, Any] = field(default_factory=dict)
+    accelerated: bool = True  # common.fastsim's bit-identical simulator; false: stock highway-env
 
     @property
     def state_dim(self) -> int:
@@ -342,6 +345,19 @@ def config_differences(mine: dict[str, Any], theirs: dict[str, Any]) -> list[str
                   if k not in PROCESS_LOCAL_FIELDS and a.get(k) != b.get(k))
 
 
+def highway_env_version() -> str:
+    """The installed highway-env release."""
+    return importlib.metadata.version("highway-env")
+
+
+def check_accelerated(env: EnvConfig) -> None:
+    """ConfigError unless accelerated mode is off or runs on the highway-env it mirrors."""
+    installed = highway_env_version()
+    _require(not env.accelerated or installed == FASTSIM_HIGHWAY_ENV, "env.accelerated",
+             f"the accelerated simulator mirrors highway-env {FASTSIM_HIGHWAY_ENV}, but "
+             f"{installed} is installed; --set env.accelerated=false runs stock highway-env")
+
+
 def _require(ok: bool, path: str, message: str) -> None:
     if not ok:
         raise ConfigError(f"{path}: {message}")
@@ -359,6 +375,7 @@ def validate(cfg: RunConfig) -> None:
     _require(env.env_id in ENV_IDS, "env.env_id", f"must be one of {ENV_IDS}, got {env.env_id!r}")
     _positive(env.policy_frequency, "env.policy_frequency")
     _require(env.observed_vehicles >= 1, "env.observed_vehicles", "must be >= 1")
+    check_accelerated(env)
     for key in ("observation", "action"):
         _require(key not in env.highway_config, f"env.highway_config.{key}",
                  "is fixed by the POMDP wrapper (Kinematics, ContinuousAction)")

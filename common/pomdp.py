@@ -14,11 +14,13 @@ import gymnasium as gym
 import highway_env  # noqa: F401  (registers the highway-* ids)
 import numpy as np
 
-from common.config import KINEMATIC_FEATURES, EnvConfig, PomdpConfig
+from common import fastsim
+from common.config import KINEMATIC_FEATURES, EnvConfig, PomdpConfig, check_accelerated
 
 
 def make_highway(env_cfg: EnvConfig) -> gym.Env:
-    """A highway-env instance with Kinematics observations and continuous actions."""
+    """A highway-env instance with Kinematics observations and continuous actions; accelerated
+    (common.fastsim, bit-identical) unless `env_cfg.accelerated` is false."""
     config = {
         "observation": {
             "type": "Kinematics",
@@ -32,6 +34,9 @@ def make_highway(env_cfg: EnvConfig) -> gym.Env:
         "policy_frequency": env_cfg.policy_frequency,
         **env_cfg.highway_config,
     }
+    if env_cfg.accelerated:
+        check_accelerated(env_cfg)
+        return fastsim.make_env(env_cfg.env_id, config)
     return gym.make(env_cfg.env_id, config=config)
 
 
