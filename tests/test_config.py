@@ -92,3 +92,20 @@ def test_cli_prints_one_line_and_exits_2():
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == ["config error: sac.tau: must be in (0, 1], got 0.0"]
+
+
+def test_accelerated_mode_is_refused_on_another_highway_env(monkeypatch):
+    from common import config
+    from common.pomdp import make_highway
+
+    monkeypatch.setattr(config, "highway_env_version", lambda: "1.10.1")
+    with pytest.raises(ConfigError) as info:
+        parse([])
+    message = str(info.value)
+    assert message.startswith("env.accelerated:") and "\n" not in message
+    assert "1.12.1" in message and "1.10.1" in message and "--set env.accelerated=false" in message
+    with pytest.raises(ConfigError, match="^env.accelerated:"):
+        make_highway(preset("bagsac").env)
+    cfg = parse(["--set", "env.accelerated=false"])
+    assert cfg.env.accelerated is False
+    make_highway(cfg.env).close()  # stock highway-env still runs

@@ -17,6 +17,9 @@ from highway_env.road.road import LaneIndex, RoadNetwork
 class UnsupportedScene(ValueError):
     """The scene uses something the accelerated simulator does not mirror."""
 
+    def __init__(self, what: str) -> None:
+        super().__init__(f"{what}; --set env.accelerated=false runs stock highway-env")
+
 
 @dataclass(frozen=True)
 class StraightRoad:

@@ -3,10 +3,14 @@ Snapshot, then upstream's own normalize_obs on a dict of numpy columns."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+from highway_env.envs.common.abstract import AbstractEnv
 from highway_env.envs.common.observation import KinematicObservation
 
 from common.fastsim.geometry import UnsupportedScene
+from common.fastsim.snapshot import Snapshot
 
 FEATURES = ("presence", "x", "y", "vx", "vy")
 DISTANCE_TOLERANCE = 1e-6  # [m] closer calls than this take np.linalg.norm, as upstream
@@ -15,7 +19,7 @@ DISTANCE_TOLERANCE = 1e-6  # [m] closer calls than this take np.linalg.norm, as 
 class FastKinematicObservation(KinematicObservation):
     """KinematicObservation (order "sorted") of presence/x/y/vx/vy on an accelerated road."""
 
-    def __init__(self, env, **kwargs) -> None:
+    def __init__(self, env: AbstractEnv, **kwargs: Any) -> None:
         super().__init__(env, **kwargs)
         if self.order != "sorted" or not set(self.features) <= set(FEATURES):
             raise UnsupportedScene(f"accelerated Kinematics observation supports order 'sorted' "
@@ -42,7 +46,7 @@ class FastKinematicObservation(KinematicObservation):
         obs[:len(rows)] = np.stack([columns[f] for f in self.features], axis=1)
         return obs.astype(self.space().dtype)
 
-    def close_vehicles(self, snap, e: int) -> list[int]:
+    def close_vehicles(self, snap: Snapshot, e: int) -> list[int]:
         """Road.close_objects_to(ego, PERCEPTION_DISTANCE, count=vehicles_count - 1, sorted)."""
         ego = snap.vehicles[e]
         delta = snap.position - snap.position[e]

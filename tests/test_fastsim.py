@@ -1,0 +1,258 @@
+"""common.fastsim is bit-identical to stock highway-env.
+
+Stock and accelerated PomdpEnvs run side by side on the same seeds and actions. At every step
+s_t, h_t (whose newest slot is o_t), reward, terminated, truncated, crashed and speed must be
+exactly equal (np.array_equal / ==), and so must every vehicle's full state, so a divergence is
+caught where it starts, not only once it reaches the observation.
+
+62 episodes, about 3,000 policy steps: both envs, the three POMDP levels, four action sources
+(zero, seeded uniform random, a lane-keeping controller, and a trained policy: tests/data/policy.pt,
+made by tests/data/make_policy.py). First resets use the constructor seed, the second the env's
+running RNG (as the trainer does), later ones an explicit seed. Unit tests pin the two rules that
+natural traffic almost never exercises: neighbour-search ties and borderline collision contacts.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pytest
+import torch
+from highway_env import utils
+from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
+from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.behavior import IDMVehicle
+
+from common.config import EnvConfig, preset
+from common.fastsim import collisions
+from common.fastsim.env import FastHighwayEnv, FastHighwayEnvFast
+from common.fastsim.road import FastRoad
+from common.networks import SquashedGaussianActor
+from common.pomdp import PomdpEnv, Step, make_highway
+
+ENVS = ("highway-fast-v0", "highway-v0")
+LEVELS = ("mild", "moderate", "severe")
+SOURCES = ("zero", "random", "lane_keeping", "policy")
+POLICY = Path(__file__).parent / "data" / "policy.pt"
+
+Source = Callable[[PomdpEnv, np.ndarray], np.ndarray]
+
+
+def env_pair(env_id: str, level: str, seed: int, duration: float | None = None
+             ) -> tuple[PomdpEnv, PomdpEnv]:
+    """(stock, accelerated) PomdpEnvs of one preset and seed."""
+    cfg = preset("bagsac", level=level, env_id=env_id, seed=seed).validate()
+    if duration is not None:
+        cfg.env.highway_config = {"duration": duration}
+    return tuple(PomdpEnv(dataclasses.replace(cfg.env, accelerated=accelerated), cfg.pomdp, seed)
+                 for accelerated in (False, True))
+
+
+def lane_keeping(env: PomdpEnv, _history: np.ndarray) -> np.ndarray:
+    """Steer onto the ego's lane centre and hold 25 m/s (ContinuousAction's [-1, 1] units)."""
+    ego = env.env.unwrapped.vehicle
+    s, lateral = ego.lane.local_coordinates(ego.position)
+    heading_error = utils.wrap_to_pi(ego.heading - ego.lane.heading_at(s))
+    steering = -0.1 * lateral - 0.8 * heading_error  # [rad]
+    return np.clip([0.2 * (25.0 - ego.speed), steering / (np.pi / 4)], -1, 1).astype(np.float32)
+
+
+def policy_source() -> Source:
+    saved = torch.load(POLICY, weights_only=True)
+    actor = SquashedGaussianActor(saved["in_dim"], 2, hidden=saved["hidden"], layers=saved["layers"])
+    actor.load_state_dict(saved["state_dict"])
+
+    @torch.no_grad()
+    def act(_env: PomdpEnv, history: np.ndarray) -> np.ndarray:
+        return actor.deterministic(torch.from_numpy(history)[None])[0].numpy()
+    return act
+
+
+def make_source(name: str, seed: int) -> Source:
+    if name == "zero":
+        return lambda _env, _history: np.zeros(2, dtype=np.float32)
+    if name == "random":
+        rng = np.random.default_rng(seed)
+        return lambda _env, _history: rng.uniform(-1, 1, 2).astype(np.float32)
+    if name == "lane_keeping":
+        return lane_keeping
+    return policy_source()
+
+
+def vehicle_states(env: PomdpEnv) -> list[tuple]:
+    """Every vehicle's dynamic state, behaviour state and last action."""
+    return [(v.position.tolist(), float(v.heading), v.speed, v.crashed, v.lane_index,
+             getattr(v, "target_lane_index", None), getattr(v, "timer", None),
+             {k: float(a) for k, a in v.action.items()})
+            for v in env.env.unwrapped.road.vehicles]
+
+
+def assert_same_step(a: Step, b: Step, where: str) -> None:
+    assert np.array_equal(a.state, b.state), f"s_t differs at {where}"
+    assert np.array_equal(a.history, b.history), f"h_t / o_t differs at {where}"
+    assert (a.reward, a.terminated, a.truncated, a.crashed, a.speed) == \
+        (b.reward, b.terminated, b.truncated, b.crashed, b.speed), f"step outcome differs at {where}"
+
+
+@dataclasses.dataclass
+class Tally:
+    steps: int = 0
+    crashed_vehicles: int = 0
+    lane_changes: int = 0  # an IDM vehicle taking a new target lane
+    ends: list[str] = dataclasses.field(default_factory=list)  # "crashed" / "truncated" / "other"
+
+
+def compare_episode(stock: PomdpEnv, fast: PomdpEnv, source: Source, seed: int | None,
+                    name: str, extra_steps: int = 0) -> Tally:
+    """Reset both envs, step them with the same actions to the episode's end (and
+    `extra_steps` beyond it) and assert exact equality all along."""
+    (s0, h0), (s1, h1) = stock.reset(seed), fast.reset(seed)
+    assert np.array_equal(s0, s1) and np.array_equal(h0, h1), f"reset differs in {name}"
+    assert vehicle_states(stock) == vehicle_states(fast), f"scenario differs in {name}"
+    tally, history, after_end = Tally(), h0, None
+    targets = [getattr(v, "target_lane_index", None) for v in stock.env.unwrapped.road.vehicles]
+    while after_end is None or after_end < extra_steps:
+        action = source(stock, history)
+        a, b = stock.step(action), fast.step(action)
+        where = f"{name} step {tally.steps}"
+        assert_same_step(a, b, where)
+        assert vehicle_states(stock) == vehicle_states(fast), f"vehicle state differs at {where}"
+        tally.steps += 1
+        history = a.history
+        vehicles = stock.env.unwrapped.road.vehicles
+        now = [getattr(v, "target_lane_index", None) for v in vehicles]
+        tally.lane_changes += sum(t is not None and t != u for t, u in zip(now, targets))
+        targets = now
+        tally.crashed_vehicles = sum(v.crashed for v in vehicles)
+        if after_end is not None:
+            after_end += 1
+        elif a.terminated or a.truncated:
+            after_end = 0
+            tally.ends.append("crashed" if a.crashed else "truncated" if a.truncated else "other")
+    return tally
+
+
+def run_case(env_id: str, level: str, source_name: str, seed: int, episodes: int,
+             duration: float | None) -> Tally:
+    """`episodes` compared episodes: the constructor seed, then the env's running RNG, then an
+    explicit seed for each later one."""
+    stock, fast = env_pair(env_id, level, seed, duration)
+    source = make_source(source_name, seed)
+    total = Tally()
+    for episode in range(episodes):
+        reset_seed = seed + 100 + episode if episode >= 2 else None
+        tally = compare_episode(stock, fast, source, reset_seed,
+                                f"{env_id}/{level}/{source_name} episode {episode}")
+        total.steps += tally.steps
+        total.crashed_vehicles += tally.crashed_vehicles
+        total.lane_changes += tally.lane_changes
+        total.ends += tally.ends
+    stock.close()
+    fast.close()
+    return total
+
+
+@pytest.mark.parametrize("level", LEVELS)
+@pytest.mark.parametrize("source", SOURCES)
+def test_highway_fast_matches_stock(level, source):
+    """36 episodes; full length (30 s) at the severe level, 10 s otherwise."""
+    seed = 11 * LEVELS.index(level) + SOURCES.index(source)
+    tally = run_case("highway-fast-v0", level, source, seed, episodes=3,
+                     duration=None if level == "severe" else 10)
+    assert tally.steps >= 3 * 10
+
+
+@pytest.mark.parametrize("level", LEVELS)
+@pytest.mark.parametrize("source", SOURCES)
+def test_highway_matches_stock_in_short_episodes(level, source):
+    """24 episodes of 3 s (15 policy steps, 45 simulation frames)."""
+    seed = 50 + 11 * LEVELS.index(level) + SOURCES.index(source)
+    tally = run_case("highway-v0", level, source, seed, episodes=2, duration=3)
+    assert tally.steps >= 2 * 5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("level, source, seed, end", [("severe", "random", 3, "truncated"),
+                                                      ("moderate", "zero", 4, "crashed")])
+def test_highway_matches_stock_over_a_full_episode(level, source, seed, end):
+    """Full-length (40 s) highway-v0 episodes, one to the time limit."""
+    tally = run_case("highway-v0", level, source, seed, episodes=1, duration=None)
+    assert tally.ends == [end] and tally.lane_changes > 0
+
+
+@pytest.mark.parametrize("env_id, seed", [("highway-fast-v0", 0), ("highway-v0", 2)])
+def test_collisions_match_stock_through_and_after_a_crash(env_id, seed):
+    """Full throttle into traffic until the ego crashes, then 10 more steps of crashed-vehicle
+    dynamics (impacts, braking to a stop), all compared."""
+    stock, fast = env_pair(env_id, "moderate", seed)
+    tally = compare_episode(stock, fast, lambda _env, _h: np.array([1.0, 0.0], np.float32), None,
+                            f"{env_id} crash", extra_steps=10)
+    assert stock.env.unwrapped.vehicle.crashed and tally.crashed_vehicles >= 2
+
+
+@pytest.mark.parametrize("env_id", ENVS)
+def test_mobil_lane_changes_match_stock(env_id):
+    stock, fast = env_pair(env_id, "mild", 5, duration=4)
+    tally = compare_episode(stock, fast, lane_keeping, None, f"{env_id} lane changes")
+    assert tally.lane_changes >= 1
+
+
+def scene(rng: np.random.Generator, vehicles: int, spread: float) -> FastRoad:
+    """IDM vehicles at random positions, headings and speeds, crowded on a 3-lane road."""
+    road = FastRoad(network=RoadNetwork.straight_road_network(3), np_random=rng)
+    for _ in range(vehicles):
+        position = [rng.uniform(0, spread), rng.uniform(-2, 10)]
+        road.vehicles.append(IDMVehicle(road, position, heading=rng.normal(0, 0.3),
+                                        speed=rng.uniform(0, 35)))
+    return road
+
+
+def test_neighbour_search_keeps_upstream_tie_rules():
+    """Equal longitudinal coordinates and on-lane boundaries: Road.neighbour_vehicles' scan
+    order decides, and the snapshot tables must agree with it on every (vehicle, lane)."""
+    road = FastRoad(network=RoadNetwork.straight_road_network(3), np_random=np.random.default_rng())
+    spots = [(10.0, 0.0), (10.0, 0.5), (20.0, 0.0), (10.0, -0.5), (20.0, 3.0), (20.0, 1.0),
+             (-5.0, 4.0), (30.0, 7.0), (30.0, 11.0), (30.0, 11.000001), (0.0, 4.0), (20.0, 4.0)]
+    road.vehicles = [IDMVehicle(road, spot, speed=20.0) for spot in spots]
+    lanes = road.network.all_side_lanes(road.vehicles[0].lane_index)
+    for vehicle in road.vehicles:
+        for lane in lanes:
+            assert road.neighbour_vehicles(vehicle, lane) == Road.neighbour_vehicles(
+                road, vehicle, lane)
+
+
+def test_collision_filter_never_drops_a_contact():
+    """Crowded random scenes plus exactly touching pairs: the broad phase and the separating-axis
+    filter must leave crash flags and impacts exactly as upstream's all-pairs loop does."""
+    rng = np.random.default_rng(0)
+    contacts = 0
+    for trial in range(300):
+        road = scene(rng, vehicles=8, spread=30.0)
+        if trial % 3 == 0:  # bumper to bumper: rectangles exactly touching
+            a, b = road.vehicles[:2]
+            a.heading = b.heading = 0.0
+            b.position = a.position + np.array([a.LENGTH, 0.0])
+        reference = copy.deepcopy(road)
+        for i, vehicle in enumerate(reference.vehicles):
+            for other in reference.vehicles[i + 1:]:
+                vehicle.handle_collisions(other, 1 / 15)
+        collisions.handle_collisions(road.snapshot(), 1 / 15)
+        for mine, theirs in zip(road.vehicles, reference.vehicles):
+            assert mine.crashed == theirs.crashed
+            assert (mine.impact is None) == (theirs.impact is None)
+            if mine.impact is not None:
+                assert np.array_equal(mine.impact, theirs.impact)
+        contacts += sum(v.crashed for v in road.vehicles)
+    assert contacts > 100
+
+
+def test_accelerated_flag_picks_the_env_class():
+    for env_id, stock_cls, fast_cls in (("highway-v0", HighwayEnv, FastHighwayEnv),
+                                        ("highway-fast-v0", HighwayEnvFast, FastHighwayEnvFast)):
+        assert type(make_highway(EnvConfig(env_id=env_id, accelerated=False)).unwrapped) is stock_cls
+        fast = make_highway(EnvConfig(env_id=env_id)).unwrapped
+        assert type(fast) is fast_cls and isinstance(fast.road, FastRoad)
