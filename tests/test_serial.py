@@ -62,15 +62,21 @@ def test_lambda_is_lambda_max_in_warmup_then_follows_eq5(bagsac_run):
     assert len({round(r["lambda"], 6) for r in after}) > 10  # lambda moves after warmup
 
 
+def records(tmp_path: Path, **overrides) -> list[dict]:
+    """A 300-step bagsac run's metrics records, less wall-clock fields."""
+    cfg = small_config("bagsac", tmp_path, steps=300, **overrides)
+    out = run(cfg)
+    return [{k: v for k, v in r.items() if k != "wall"}
+            for r in read_metrics(Path(out["run_dir"]) / "metrics.jsonl")
+            if r["kind"] != "summary"]
+
+
 def test_two_runs_with_one_seed_are_identical(tmp_path):
-    def records(sub):
-        cfg = small_config("bagsac", tmp_path / sub, steps=300)
-        out = run(cfg)
-        return [{k: v for k, v in r.items() if k != "wall"}
-                for r in read_metrics(Path(out["run_dir"]) / "metrics.jsonl")
-                if r["kind"] != "summary"]
-    first, second = records("a"), records("b")
-    assert first == second
+    assert records(tmp_path / "a") == records(tmp_path / "b")
+
+
+def test_stock_highway_env_trains_exactly_like_the_accelerated_one(tmp_path):
+    assert records(tmp_path / "a", env__accelerated=False) == records(tmp_path / "b")
 
 
 @pytest.mark.parametrize("method", ["sac", "gsac", "fixed", "linear", "threshold", "bagsac-state"])
