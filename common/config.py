@@ -309,7 +309,10 @@ def from_dict(values: dict[str, Any]) -> RunConfig:
     return update_from_dict(RunConfig(), values).validate()
 
 
-PROCESS_LOCAL_FIELDS = ("runs_dir", "train.progress_every", "train.torch_threads")
+# Fields that may differ between the processes of one run: they change speed or paths, not
+# results (env.accelerated's trajectories are bit-identical to stock highway-env's).
+PROCESS_LOCAL_FIELDS = ("runs_dir", "train.progress_every", "train.torch_threads",
+                        "env.accelerated")
 
 
 def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:

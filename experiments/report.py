@@ -34,7 +34,7 @@ NA = "n/a"
 # fields that never make a run a variant of its method
 NOT_A_VARIANT = {"run_id", "method", "runs_dir", "pomdp.level", "env.env_id", "train.seed",
                  "train.total_steps", "train.progress_every", "train.torch_threads",
-                 "train.eval_every", "train.eval_episodes", "train.log_every"}
+                 "train.eval_every", "train.eval_episodes", "train.log_every", "env.accelerated"}
 CLUSTER_FIELDS_PREFIX = "cluster."
 
 

@@ -1,7 +1,7 @@
 """One simulation instant as arrays: every vehicle's lane coordinates on every lane, on-lane
 masks, and both neighbours of every vehicle on every lane, computed once after positions change.
 
-Only positions, headings and speeds are read, and those change only in `Road.step`: the
+Only positions, headings, speeds and lanes are read, and those change only in `Road.step`: the
 snapshot stays valid through the next frame's `act` phase and observation.
 """
 
