@@ -66,7 +66,8 @@ def main() -> None:
                         help="highway-fast-v0 steps per measurement")
     parser.add_argument("--rounds", type=int, default=2)
     args = parser.parse_args()
-    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {platform.python_version()}"
+    machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+               f"{platform.python_version()}")
     print(f"bench.sim: severe PomdpEnv, seeded random actions, best of {args.rounds} rounds; "
           f"{machine}", flush=True)
     rows = [compare("highway-v0", args.steps, args.rounds),

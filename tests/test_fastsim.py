@@ -63,7 +63,8 @@ def lane_keeping(env: PomdpEnv, _history: np.ndarray) -> np.ndarray:
 
 def policy_source() -> Source:
     saved = torch.load(POLICY, weights_only=True)
-    actor = SquashedGaussianActor(saved["in_dim"], 2, hidden=saved["hidden"], layers=saved["layers"])
+    actor = SquashedGaussianActor(saved["in_dim"], 2, hidden=saved["hidden"],
+                                  layers=saved["layers"])
     actor.load_state_dict(saved["state_dict"])
 
     @torch.no_grad()
@@ -94,8 +95,9 @@ def vehicle_states(env: PomdpEnv) -> list[tuple]:
 def assert_same_step(a: Step, b: Step, where: str) -> None:
     assert np.array_equal(a.state, b.state), f"s_t differs at {where}"
     assert np.array_equal(a.history, b.history), f"h_t / o_t differs at {where}"
-    assert (a.reward, a.terminated, a.truncated, a.crashed, a.speed) == \
-        (b.reward, b.terminated, b.truncated, b.crashed, b.speed), f"step outcome differs at {where}"
+    outcome = ("reward", "terminated", "truncated", "crashed", "speed")
+    assert [getattr(a, k) for k in outcome] == [getattr(b, k) for k in outcome], \
+        f"step outcome differs at {where}"
 
 
 @dataclasses.dataclass
@@ -196,6 +198,7 @@ def test_collisions_match_stock_through_and_after_a_crash(env_id, seed):
 
 @pytest.mark.parametrize("env_id", ENVS)
 def test_mobil_lane_changes_match_stock(env_id):
+    """Other vehicles take new target lanes (MOBIL, and aborted contested changes)."""
     stock, fast = env_pair(env_id, "mild", 5, duration=4)
     tally = compare_episode(stock, fast, lane_keeping, None, f"{env_id} lane changes")
     assert tally.lane_changes >= 1
@@ -253,6 +256,7 @@ def test_collision_filter_never_drops_a_contact():
 def test_accelerated_flag_picks_the_env_class():
     for env_id, stock_cls, fast_cls in (("highway-v0", HighwayEnv, FastHighwayEnv),
                                         ("highway-fast-v0", HighwayEnvFast, FastHighwayEnvFast)):
-        assert type(make_highway(EnvConfig(env_id=env_id, accelerated=False)).unwrapped) is stock_cls
+        stock = make_highway(EnvConfig(env_id=env_id, accelerated=False)).unwrapped
+        assert type(stock) is stock_cls
         fast = make_highway(EnvConfig(env_id=env_id)).unwrapped
         assert type(fast) is fast_cls and isinstance(fast.road, FastRoad)

@@ -7,22 +7,23 @@ an observation subclass per instance, so stock and accelerated envs coexist in o
 
 What it mirrors (highway_env.<module>.<Class>.<method>), and where:
 
-- geometry: road.road.RoadNetwork.get_closest_lane_index, road.lane.AbstractLane.distance_with_heading,
-  AbstractLane.local_angle, utils.wrap_to_pi, road.lane.StraightLane.local_coordinates
+- geometry: road.road.RoadNetwork.get_closest_lane_index,
+  road.lane.AbstractLane.distance_with_heading, AbstractLane.local_angle, utils.wrap_to_pi,
+  road.lane.StraightLane.local_coordinates
 - snapshot: road.road.Road.neighbour_vehicles, road.lane.AbstractLane.on_lane,
   vehicle.objects.RoadObject.direction, vehicle.kinematics.Vehicle.velocity
 - behavior: road.road.Road.act, vehicle.behavior.IDMVehicle.act, IDMVehicle.acceleration,
   IDMVehicle.desired_gap, IDMVehicle.change_lane_policy, IDMVehicle.mobil,
   vehicle.controller.ControlledVehicle.steering_control, ControlledVehicle.follow_road (its
-  AbstractLane.after_end test; the lane switch itself is upstream's), AbstractLane.is_reachable_from,
-  vehicle.objects.RoadObject.lane_distance_to
+  AbstractLane.after_end test; the lane switch itself is upstream's),
+  AbstractLane.is_reachable_from, vehicle.objects.RoadObject.lane_distance_to
 - dynamics: road.road.Road.step (integration), IDMVehicle.step, vehicle.kinematics.Vehicle.step,
   Vehicle.clip_actions, Vehicle.on_state_update
 - collisions: road.road.Road.step (collision loop), vehicle.objects.RoadObject.handle_collisions
   and RoadObject._is_colliding (broad phase only; contacts run upstream's own code),
   utils.are_polygons_intersecting (as a conservative filter)
-- observation: envs.common.observation.KinematicObservation.observe, road.road.Road.close_objects_to,
-  vehicle.kinematics.Vehicle.to_dict
+- observation: envs.common.observation.KinematicObservation.observe,
+  road.road.Road.close_objects_to, vehicle.kinematics.Vehicle.to_dict
 - road: road.road.Road (act, step, neighbour_vehicles)
 - env: envs.highway_env.HighwayEnv / HighwayEnvFast (_create_road, define_spaces)
 
