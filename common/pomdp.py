@@ -26,7 +26,7 @@ def make_highway(env_cfg: EnvConfig) -> gym.Env:
             "type": "Kinematics",
             "vehicles_count": env_cfg.observed_vehicles,
             "features": list(KINEMATIC_FEATURES),
-            "normalize": True,
+            "normalize": env_cfg.normalize,
             "absolute": False,
             "order": "sorted",
         },

@@ -260,3 +260,16 @@ def test_accelerated_flag_picks_the_env_class():
         assert type(stock) is stock_cls
         fast = make_highway(EnvConfig(env_id=env_id)).unwrapped
         assert type(fast) is fast_cls and isinstance(fast.road, FastRoad)
+
+
+@pytest.mark.parametrize("env_id", ENVS)
+def test_raw_kinematics_match_stock_and_are_in_metres(env_id):
+    """env.normalize=false (the paper's "raw" features read literally) is mirrored too."""
+    cfg = preset("bagsac", level="severe", env_id=env_id, seed=4).validate()
+    cfg.env.normalize, cfg.env.highway_config = False, {"duration": 6}
+    stock, fast = (PomdpEnv(dataclasses.replace(cfg.env, accelerated=a), cfg.pomdp, 4)
+                   for a in (False, True))
+    tally = compare_episode(stock, fast, make_source("random", 4), None, f"{env_id} raw")
+    state, _ = fast.reset(5)
+    ego_vx = state.reshape(5, 5)[0, 3]
+    assert tally.steps > 0 and 15.0 < ego_vx < 40.0  # m/s, not a normalised value in [-1, 1]
