@@ -129,6 +129,7 @@ class TrainConfig:
     log_every: int = 10
     progress_every: int = 500
     torch_threads: int = 1
+    checkpoint_every: int = 5_000  # env steps between checkpoints (0: none); resume from the last
 
 
 @dataclass
@@ -448,6 +449,7 @@ def validate(cfg: RunConfig) -> None:
     _require(tr.log_every >= 1, "train.log_every", "must be >= 1")
     _require(tr.progress_every >= 1, "train.progress_every", "must be >= 1")
     _require(tr.torch_threads >= 1, "train.torch_threads", "must be >= 1")
+    _require(tr.checkpoint_every >= 0, "train.checkpoint_every", "must be >= 0 (0: no checkpoints)")
     _require(isinstance(tr.seed, int) and tr.seed >= 0, "train.seed", "must be an integer >= 0")
     cl = cfg.cluster
     for name in ("actors", "envs_per_actor", "publish_every", "weights_every", "actor_lead"):

@@ -55,6 +55,17 @@ class DisagreementEnsemble:
         self.replay.add_batch({"input": self.inputs(transitions), "target": self.target(transitions)})
         return u
 
+    def state_dict(self) -> dict:
+        """Models, optimiser, replay and step count (for a checkpoint)."""
+        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "replay": self.replay.state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.replay.load_state_dict(state["replay"])
+        self.updates = state["updates"]
+
     def train_step(self) -> float | None:
         """One Adam step, each member on its own uniform minibatch (drawn with replacement from
         whatever the replay holds, so training starts with the first transition, as in

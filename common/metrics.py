@@ -30,10 +30,17 @@ class MetricsWriter:
     """Appends records to `path`; flushes on every non-step record, every FLUSH_EVERY_S
     seconds and on close, so a killed process loses at most a few seconds of step records."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, resume_at: int | None = None):
+        """A new file, or (`resume_at`) the existing one cut back to that many bytes: the records
+        written after a checkpoint go, so a resumed run repeats none."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.file = self.path.open("a", encoding="utf-8")
+        if resume_at is None:
+            self.file = self.path.open("w", encoding="utf-8")
+        else:
+            with self.path.open("r+b") as f:
+                f.truncate(resume_at)
+            self.file = self.path.open("a", encoding="utf-8")
         self.start = self.flushed = time.monotonic()
 
     def write(self, kind: str, env_step: int, **values: Any) -> None:
@@ -45,6 +52,11 @@ class MetricsWriter:
         if kind != "step" or now - self.flushed > FLUSH_EVERY_S:
             self.file.flush()
             self.flushed = now
+
+    def tell(self) -> int:
+        """Bytes written so far, all flushed to the file (a checkpoint's resume point)."""
+        self.file.flush()
+        return self.file.tell()
 
     def close(self) -> None:
         if not self.file.closed:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from common import builder
+from common import builder, checkpoint, rundir
 from common.acting import ActingPolicy, EnvLoop, EpisodeStats, EvalResult, evaluate
 from common.config import RunConfig
 from common.faults import RunFailed, check_finite_losses
@@ -31,14 +31,19 @@ def write_config(run_dir: Path, cfg: RunConfig) -> None:
 
 
 class SerialTrainer:
-    """Holds every component of a run; `run()` executes it to the end."""
+    """Holds every component of a run; `run()` executes it to the end. With `resume`, it
+    continues an interrupted run from its last checkpoint, and the run's records come out
+    exactly as if it had never stopped."""
 
-    def __init__(self, cfg: RunConfig, live_url: str | None = None, quiet: bool = False):
+    def __init__(self, cfg: RunConfig, live_url: str | None = None, quiet: bool = False,
+                 resume: bool = False):
         self.cfg = cfg.validate()
         tr = cfg.train
         builder.seed_process(tr.seed, tr.torch_threads)
         self.run_dir = Path(cfg.runs_dir) / cfg.run_id
+        rundir.prepare(self.run_dir, cfg, resume, "serial")
         write_config(self.run_dir, cfg)
+        self.checkpoint_path = rundir.checkpoint_path(self.run_dir, "serial")
         self.quiet = quiet
         self.learner = builder.make_learner(cfg)
         self.initial_weights = builder.learner_fingerprint(self.learner)
@@ -52,8 +57,13 @@ class SerialTrainer:
         self.t = self.episodes = 0
         self.last_episode: EpisodeStats | None = None
         self.last_eval: EvalResult | None = None
-        self.eval_seconds = self.started = 0.0
-        self.metrics = MetricsWriter(self.run_dir / "metrics.jsonl")
+        self.eval_seconds = self.started = self.resumed_seconds = 0.0
+        self.checkpoint_seconds: list[float] = []
+        saved = checkpoint.load(self.checkpoint_path) if resume else None
+        self.metrics = MetricsWriter(self.run_dir / "metrics.jsonl",
+                                     resume_at=saved["metrics_bytes"] if saved else None)
+        if saved:
+            self._restore(saved)
         self.telemetry = Telemetry(self.run_dir, "serial", cfg.run_id, send_blueprint=True,
                                    live_url=live_url)
 
@@ -67,7 +77,7 @@ class SerialTrainer:
         """Train to `train.total_steps` (or until a fault); returns the summary (status done or
         failed, with the reason)."""
         tr = self.cfg.train
-        self.started = time.monotonic()
+        self.started = time.monotonic() - self.resumed_seconds
         failure = None
         try:
             while self.t < tr.total_steps:
@@ -116,6 +126,38 @@ class SerialTrainer:
         self.t += 1
         if self.t % tr.progress_every == 0 or self.t == tr.total_steps:
             self._progress(self.t, self._train_seconds(), lam, u)
+        if tr.checkpoint_every and self.t % tr.checkpoint_every == 0 and self.t < tr.total_steps:
+            self._checkpoint()
+
+    def _checkpoint(self) -> None:
+        """Everything the rest of the run depends on, written atomically."""
+        state = {
+            "t": self.t, "episodes": self.episodes, "eval_seconds": self.eval_seconds,
+            "seconds": time.monotonic() - self.started,
+            "last_episode": asdict(self.last_episode) if self.last_episode else None,
+            "last_eval": asdict(self.last_eval) if self.last_eval else None,
+            "learner": self.learner.state_dict(), "replay": self.replay.state_dict(),
+            "ensemble": self.ensemble.state_dict() if self.ensemble else None,
+            "schedule": self.schedule.state_dict(), "loop": self.loop.state_dict(),
+            "rng": checkpoint.global_rng_state(), "metrics_bytes": self.metrics.tell(),
+        }
+        self.checkpoint_seconds.append(checkpoint.save(self.checkpoint_path, state))
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        self.t, self.episodes = state["t"], state["episodes"]
+        self.eval_seconds, self.resumed_seconds = state["eval_seconds"], state["seconds"]
+        self.last_episode = EpisodeStats(**state["last_episode"]) if state["last_episode"] else None
+        self.last_eval = EvalResult(**state["last_eval"]) if state["last_eval"] else None
+        self.learner.load_state_dict(state["learner"])
+        self.replay.load_state_dict(state["replay"])
+        if self.ensemble is not None:
+            self.ensemble.load_state_dict(state["ensemble"])
+        self.schedule.load_state_dict(state["schedule"])
+        self.loop.load_state_dict(state["loop"])
+        checkpoint.set_global_rng_state(state["rng"])  # last: re-simulating the episode draws none
+        if not self.quiet:
+            print(f"[serial {self.cfg.method}] resumed {self.cfg.run_id} at env step {self.t}",
+                  flush=True)
 
     def _train_seconds(self) -> float:
         return max(time.monotonic() - self.started - self.eval_seconds, 1e-9)
@@ -135,6 +177,7 @@ class SerialTrainer:
             "last_eval_return": self.last_eval.mean_return if self.last_eval else None,
             "calibration": self.schedule.calibration(),
             "initial_weights": self.initial_weights,
+            "checkpoint_seconds": max(self.checkpoint_seconds, default=None),
             "run_dir": str(self.run_dir),
         }
         self.metrics.write("summary", steps, **summary)

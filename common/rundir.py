@@ -1,0 +1,55 @@
+"""A run directory's life: a fresh start never reuses a finished run and clears an interrupted
+one's outputs; a resume needs the same config and a checkpoint to continue from."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from common.config import ConfigError, RunConfig, config_differences
+
+CHECKPOINTS = "checkpoints"
+OUTPUTS = ("metrics.jsonl", "summary.json", "pids.json")
+
+
+def checkpoint_path(run_dir: Path, process: str) -> Path:
+    return run_dir / CHECKPOINTS / f"{process}.pt"
+
+
+def status_of(run_dir: Path) -> str | None:
+    """The status in a run's summary.json ("done", "failed"), or None when it has none."""
+    try:
+        return json.loads((run_dir / "summary.json").read_text()).get("status", "done")
+    except (OSError, ValueError):
+        return None
+
+
+def prepare(run_dir: Path, cfg: RunConfig, resume: bool, process: str) -> None:
+    """Get `run_dir` ready for a fresh start or a resume of `process`; ConfigError if it can't."""
+    if resume:
+        try:
+            saved = json.loads((run_dir / "config.json").read_text())
+        except (OSError, ValueError):
+            raise ConfigError(f"run_id: no run {cfg.run_id!r} to resume in {run_dir}") from None
+        differing = config_differences(cfg.to_dict(), saved)
+        if differing:
+            raise ConfigError(f"{differing[0]}: differs from the config of the run to resume "
+                              f"({len(differing)} field(s) differ)")
+        if status_of(run_dir) == "done":
+            raise ConfigError(f"run_id: run {cfg.run_id!r} is finished; nothing to resume")
+        if not checkpoint_path(run_dir, process).exists():
+            raise ConfigError(f"run_id: run {cfg.run_id!r} has no checkpoint of {process} yet "
+                              f"(train.checkpoint_every={cfg.train.checkpoint_every}); start it again")
+        (run_dir / "summary.json").unlink(missing_ok=True)
+        return
+    if status_of(run_dir) == "done":
+        raise ConfigError(f"run_id: run {cfg.run_id!r} is finished ({run_dir / 'summary.json'}); "
+                          "choose another --run-id")
+    if run_dir.exists():
+        for name in OUTPUTS:
+            (run_dir / name).unlink(missing_ok=True)
+        for rrd in run_dir.glob("*.rrd"):
+            rrd.unlink()
+        shutil.rmtree(run_dir / CHECKPOINTS, ignore_errors=True)
+        shutil.rmtree(run_dir / "logs", ignore_errors=True)
