@@ -8,8 +8,7 @@ replay then has no state columns at all, so privileged input cannot reach it.
 from __future__ import annotations
 
 import copy
-from contextlib import contextmanager
-from typing import Iterator
+from collections.abc import Iterator, Mapping
 
 import numpy as np
 import torch
@@ -32,17 +31,31 @@ def transition_columns(cfg: RunConfig) -> dict[str, tuple[int, ...]]:
     return columns
 
 
-@contextmanager
-def frozen(module: nn.Module) -> Iterator[None]:
-    """Let gradients flow through `module` to its inputs without computing its own."""
-    params = list(module.parameters())
-    for p in params:
-        p.requires_grad_(False)
-    try:
-        yield
-    finally:
-        for p in params:
-            p.requires_grad_(True)
+class FusedAdam:
+    """Adam with PyTorch's defaults over a fixed list of parameters, stepped with given gradients.
+
+    Runs the kernel of torch.optim.Adam(fused=True), `torch._fused_adam_`, on the same state
+    (float32 step counts, zero moments), so the updates are bit-identical, without that class's
+    per-step Python bookkeeping, `.grad` fields or `zero_grad`.
+    """
+
+    def __init__(self, params: list[nn.Parameter], lr: float, betas: tuple[float, float] = (0.9, 0.999),
+                 eps: float = 1e-8):
+        self.params = params
+        self.lr, self.betas, self.eps = lr, betas, eps
+        self.exp_avgs = [torch.zeros_like(p) for p in params]
+        self.exp_avg_sqs = [torch.zeros_like(p) for p in params]
+        self.steps = [torch.zeros((), dtype=torch.float32) for _ in params]
+
+    def minimise(self, loss: torch.Tensor) -> None:
+        """One Adam step on d loss / d params."""
+        # contiguous, as .backward() would store them: the kernel's rounding depends on it
+        grads = [g.contiguous() for g in torch.autograd.grad(loss, self.params)]
+        torch._foreach_add_(self.steps, 1)
+        torch._fused_adam_(self.params, grads, self.exp_avgs, self.exp_avg_sqs, [], self.steps,
+                           amsgrad=False, lr=self.lr, beta1=self.betas[0], beta2=self.betas[1],
+                           weight_decay=0.0, eps=self.eps, maximize=False, grad_scale=None,
+                           found_inf=None)
 
 
 class Temperature(nn.Module):
@@ -61,6 +74,29 @@ class Temperature(nn.Module):
         return losses.temperature_loss(self.log_alpha, logp, self.target_entropy)
 
 
+class UpdateMetrics(Mapping[str, float]):
+    """One update's metrics, held as 0-d tensors: floats (one `tolist`) only once they are read."""
+
+    def __init__(self, tensors: dict[str, torch.Tensor]):
+        self._tensors = tensors
+        self._floats: dict[str, float] | None = None
+
+    def _values(self) -> dict[str, float]:
+        if self._floats is None:
+            values = torch.stack(list(self._tensors.values())).tolist()
+            self._floats = dict(zip(self._tensors, values))
+        return self._floats
+
+    def __getitem__(self, key: str) -> float:
+        return self._values()[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._tensors)
+
+    def __len__(self) -> int:
+        return len(self._tensors)
+
+
 class GSACLearner:
     """Owns the trainable networks and optimisers; `update(batch, lambda_t)` is one step."""
 
@@ -76,25 +112,27 @@ class GSACLearner:
         self.critic = TwinCritic(critic_in, ACTION_DIM, **net)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.control_temp = Temperature(sac.init_alpha, -float(ACTION_DIM))
-        modules: dict[str, nn.Module] = {"control": self.control, "critic": self.critic,
-                                         "control_temp": self.control_temp}
+        # The actor losses of one update touch disjoint parameters: one optimiser steps them all.
+        actors: list[nn.Module] = [self.control, self.control_temp]
         if self.guided:
             self.guiding = SquashedGaussianActor(s_dim, ACTION_DIM, **net)
             self.distill = DistillationNet(h_dim, ACTION_DIM, **net)
             self.guiding_temp = Temperature(sac.init_alpha, -float(ACTION_DIM))
-            modules.update(guiding=self.guiding, distill=self.distill,
-                           guiding_temp=self.guiding_temp)
-        self.optimizers = {name: torch.optim.Adam(m.parameters(), lr=sac.lr, fused=True)
-                           for name, m in modules.items()}
+            actors += [self.guiding, self.guiding_temp]
+        groups = {"critic": [self.critic], "actors": actors}
+        if self.guided:
+            groups["distill"] = [self.distill]
+        self.optimizers = {name: FusedAdam([p for m in ms for p in m.parameters()], sac.lr)
+                           for name, ms in groups.items()}
         self.updates = 0
 
-    @staticmethod
-    def _step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
+    def _min_q(self, x: torch.Tensor, actions: list[torch.Tensor]) -> list[torch.Tensor]:
+        """min(Q1, Q2)(x, a) for each a in `actions`, all in one critic pass."""
+        n = len(actions)
+        q = torch.min(*self.critic(x.repeat(n, 1), torch.cat(actions)))
+        return list(q.chunk(n))
 
-    def update(self, batch: dict[str, torch.Tensor], lam: float) -> dict[str, float]:
+    def update(self, batch: dict[str, torch.Tensor], lam: float) -> UpdateMetrics:
         """One gradient step on every network, then the Polyak target update."""
         opt, gamma = self.optimizers, self.cfg.sac.gamma
         history, action = batch["history"], batch["action"]
@@ -115,46 +153,50 @@ class GSACLearner:
                                       next_logp, target_alpha, gamma)
         q1, q2 = self.critic(critic_x, action)
         critic_loss = losses.critic_loss(q1, q2, target)
-        self._step(opt["critic"], critic_loss)
-        metrics = {"critic_loss": critic_loss.item(), "q_mean": q1.mean().item()}
+        opt["critic"].minimise(critic_loss)
+        metrics = {"critic_loss": critic_loss.detach(), "q_mean": q1.detach().mean()}
 
-        with frozen(self.critic):
-            if self.guided:
-                # Guiding actor: max-entropy objective on the full state (Eq. 2).
-                g_action, g_logp, _ = self.guiding(batch["state"])
-                g_q = torch.min(*self.critic(critic_x, g_action))
-                guiding_loss = losses.max_entropy_actor_loss(g_q, g_logp, self.guiding_temp.alpha)
-                self._step(opt["guiding"], guiding_loss)
-                self._step(opt["guiding_temp"], self.guiding_temp.loss(g_logp))
-                metrics.update(guiding_loss=guiding_loss.item(),
-                               alpha_guiding=self.guiding_temp.alpha.item())
-
-            # Control actor on h_t, with the lambda-weighted distillation term (Eq. 3 / 6).
-            c_action, c_logp, c_mean = self.control(history)
-            c_q = torch.min(*self.critic(critic_x, c_action))
-            alpha_c = self.control_temp.alpha
-            if self.guided:
-                distilled = self.distill(history)
-                control_loss = losses.control_actor_loss(c_q, c_logp, alpha_c, c_mean, distilled, lam)
-                metrics["distill_gap"] = losses.distillation_penalty(c_mean, distilled).item()
-            else:
-                control_loss = losses.max_entropy_actor_loss(c_q, c_logp, alpha_c)
-            self._step(opt["control"], control_loss)
-        self._step(opt["control_temp"], self.control_temp.loss(c_logp))
-        metrics.update(control_loss=control_loss.item(), alpha_control=self.control_temp.alpha.item(),
-                       control_entropy=-c_logp.mean().item())
+        # Actors and temperatures against the updated critic. Their losses touch disjoint
+        # parameters (alpha and log pi are detached where they meet, and so is D), so one
+        # gradient of their sum w.r.t. the actor parameters is each one's own gradient, and the
+        # critic, not among them, gets none.
+        if self.guided:
+            # Guiding actor: max-entropy objective on the full state (Eq. 2).
+            g_action, g_logp, _ = self.guiding(batch["state"])
+        # Control actor on h_t, with the lambda-weighted distillation term (Eq. 3 / 6).
+        c_action, c_logp, c_mean = self.control(history)
+        alpha_c = self.control_temp.alpha
+        if self.guided:
+            g_q, c_q = self._min_q(critic_x, [g_action, c_action])
+            guiding_loss = losses.max_entropy_actor_loss(g_q, g_logp, self.guiding_temp.alpha)
+            distilled = self.distill(history)
+            control_loss = losses.control_actor_loss(c_q, c_logp, alpha_c, c_mean, distilled, lam)
+            actor_loss = (guiding_loss + self.guiding_temp.loss(g_logp)
+                          + control_loss + self.control_temp.loss(c_logp))
+        else:
+            (c_q,) = self._min_q(critic_x, [c_action])
+            control_loss = losses.max_entropy_actor_loss(c_q, c_logp, alpha_c)
+            actor_loss = control_loss + self.control_temp.loss(c_logp)
+        opt["actors"].minimise(actor_loss)
+        if self.guided:
+            with torch.no_grad():
+                metrics.update(guiding_loss=guiding_loss.detach(),
+                               alpha_guiding=self.guiding_temp.alpha,
+                               distill_gap=losses.distillation_penalty(c_mean, distilled))
+        metrics.update(control_loss=control_loss.detach(), alpha_control=self.control_temp.alpha,
+                       control_entropy=-c_logp.detach().mean())
 
         if self.guided:
-            # D: supervised regression of pi_g's deterministic action from h_t.
+            # D: supervised regression of the updated pi_g's deterministic action from h_t.
             with torch.no_grad():
                 teacher = self.guiding.deterministic(batch["state"])
             distill_loss = losses.distillation_loss(distilled, teacher)
-            self._step(opt["distill"], distill_loss)
-            metrics["distill_loss"] = distill_loss.item()
+            opt["distill"].minimise(distill_loss)
+            metrics["distill_loss"] = distill_loss.detach()
 
         losses.polyak_update(self.critic_target, self.critic, self.cfg.sac.tau)
         self.updates += 1
-        return metrics
+        return UpdateMetrics(metrics)
 
     def policy_modules(self) -> dict[str, nn.Module]:
         """The networks an actor process needs to act."""

@@ -12,11 +12,15 @@ LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
 
 def mlp(in_dim: int, out_dim: int, hidden: int, layers: int) -> nn.Sequential:
-    """`layers` hidden ReLU layers of width `hidden`, then a linear output."""
+    """`layers` hidden ReLU layers of width `hidden`, then a linear output.
+
+    The ReLUs work in place on their linear layer's fresh output: the same values, one
+    128 KB buffer (at batch 256) less to allocate and write per layer.
+    """
     dims = [in_dim] + [hidden] * layers
     modules: list[nn.Module] = []
     for a, b in zip(dims[:-1], dims[1:]):
-        modules += [nn.Linear(a, b), nn.ReLU()]
+        modules += [nn.Linear(a, b), nn.ReLU(inplace=True)]
     modules.append(nn.Linear(dims[-1], out_dim))
     return nn.Sequential(*modules)
 

@@ -1,0 +1,169 @@
+"""Isolated GSAC update rate: the reference update (bench/reference_gsac.py) vs the fast one
+(common.gsac), side by side in one process, one torch thread, on one fixed random minibatch.
+
+The two learners take turns, a block of updates each, for `repeats` rounds; each is timed by
+wall clock and by the thread's CPU time (on a shared machine the CPU time is the steadier of
+the two: it leaves out the time the process was descheduled). Figures are medians over the
+rounds; the speedup is the median of the per-round ratios. Also reported: the FLOPs of one
+update (torch.utils.flop_counter), the sgemm rate on the update's own matmul shapes (every
+mm / addmm of one update, replayed back to back), and the compute bound they give.
+
+`python -m bench.update` prints a table and writes bench-results/update.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils.flop_counter import FlopCounterMode
+
+from bench.reference_gsac import ReferenceGSACLearner
+from common.config import preset
+from common.gsac import GSACLearner, to_tensors, transition_columns
+
+OUT = Path("bench-results")
+LAMBDA = 0.1
+UPDATES_PER_BLOCK = 10
+WARMUP_UPDATES = 10
+
+
+def fixed_batch(cfg, batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """One random minibatch with the method's replay columns."""
+    rng = np.random.default_rng(seed)
+    arrays = {k: rng.normal(size=(batch, *shape)).astype(np.float32)
+              for k, shape in transition_columns(cfg).items()}
+    arrays["terminal"] = (rng.random(batch) < 0.05).astype(np.float32)
+    return to_tensors(arrays)
+
+
+class MatmulShapes(TorchDispatchMode):
+    """Records the operands (shape and strides) of every mm / addmm run under it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.operands: list[tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple[int, ...]]] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        packet = func.overloadpacket
+        if packet in (torch.ops.aten.mm, torch.ops.aten.addmm):
+            a, b = (args[1], args[2]) if packet is torch.ops.aten.addmm else (args[0], args[1])
+            self.operands.append((tuple(a.shape), a.stride(), tuple(b.shape), b.stride()))
+        return func(*args, **(kwargs or {}))
+
+
+def sgemm_peak(operands: list, repeats: int = 10) -> tuple[float, float]:
+    """(FLOPs, best thread CPU seconds) of replaying the recorded matmuls back to back as mm."""
+    pairs = [(torch.empty_strided(sa, ta).normal_(), torch.empty_strided(sb, tb).normal_())
+             for sa, ta, sb, tb in operands]
+    flops = sum(2.0 * a.shape[0] * a.shape[1] * b.shape[1] for a, b in pairs)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.thread_time()
+        for a, b in pairs:
+            torch.mm(a, b)
+        best = min(best, time.thread_time() - start)
+    return flops, best
+
+
+def update_flops(update: Callable[[], Any]) -> float:
+    """FLOPs of one update, forward and backward, as torch's flop counter counts them."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        update()
+    return float(counter.get_total_flops())
+
+
+def time_block(update: Callable[[], Any], n: int) -> tuple[float, float]:
+    """(wall, thread CPU) seconds per update over `n` updates."""
+    wall, cpu = time.perf_counter(), time.thread_time()
+    for _ in range(n):
+        update()
+    return (time.perf_counter() - wall) / n, (time.thread_time() - cpu) / n
+
+
+def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
+    """Reference vs fast update of `method` at `batch`, interleaved; see the module docstring."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        cfg = preset(method)
+        cfg.sac.batch_size = batch
+        cfg.validate()
+        data = fixed_batch(cfg, batch)
+        learners = {"reference": ReferenceGSACLearner(cfg), "fast": GSACLearner(cfg)}
+        updates = {name: (lambda l=learner: l.update(data, LAMBDA)) for name, learner in learners.items()}
+        for update in updates.values():
+            for _ in range(WARMUP_UPDATES):
+                update()
+        flops = {name: update_flops(update) for name, update in updates.items()}
+        shapes = MatmulShapes()
+        with shapes:
+            updates["fast"]()
+        gemm_flops, gemm_seconds = sgemm_peak(shapes.operands)
+
+        rounds: dict[str, list[tuple[float, float]]] = {name: [] for name in updates}
+        for _ in range(repeats):
+            for name, update in updates.items():
+                rounds[name].append(time_block(update, UPDATES_PER_BLOCK))
+    finally:
+        torch.set_num_threads(threads)
+
+    peak = gemm_flops / gemm_seconds
+    bound_s = flops["fast"] / peak
+    rows = {}
+    for name, samples in rounds.items():
+        wall = statistics.median(s[0] for s in samples)
+        cpu = statistics.median(s[1] for s in samples)
+        rows[name] = {"ms_per_update": wall * 1e3, "updates_per_s": 1.0 / wall,
+                      "cpu_ms_per_update": cpu * 1e3, "cpu_updates_per_s": 1.0 / cpu,
+                      "mflop_per_update": flops[name] / 1e6,
+                      "compute_bound_fraction": bound_s / cpu}
+    ref, fast = rounds["reference"], rounds["fast"]
+    return {
+        "method": method, "batch": batch, "threads": 1, "repeats": repeats,
+        "updates_per_block": UPDATES_PER_BLOCK, **rows,
+        "speedup": statistics.median(r[0] / f[0] for r, f in zip(ref, fast)),
+        "cpu_speedup": statistics.median(r[1] / f[1] for r, f in zip(ref, fast)),
+        "matmuls_per_update": len(shapes.operands),
+        "sgemm_gflop_per_s": peak / 1e9,
+        "compute_bound_ms": bound_s * 1e3,
+    }
+
+
+def print_table(results: list[dict[str, Any]]) -> None:
+    print("| method | path | ms/update | updates/s | CPU ms/update | MFLOP | bound fraction |")
+    print("|---|---|---|---|---|---|---|")
+    for r in results:
+        for path in ("reference", "fast"):
+            row = r[path]
+            print(f"| {r['method']} | {path} | {row['ms_per_update']:.2f} | {row['updates_per_s']:.0f} | "
+                  f"{row['cpu_ms_per_update']:.2f} | {row['mflop_per_update']:.0f} | "
+                  f"{row['compute_bound_fraction']:.0%} |")
+    for r in results:
+        print(f"{r['method']}: speedup x{r['speedup']:.2f} (CPU time x{r['cpu_speedup']:.2f}); "
+              f"sgemm on the update's {r['matmuls_per_update']} matmul shapes "
+              f"{r['sgemm_gflop_per_s']:.0f} GFLOP/s -> compute bound {r['compute_bound_ms']:.2f} ms")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench.update", description=__doc__)
+    parser.add_argument("--methods", nargs="+", default=["bagsac", "sac"])
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--repeats", type=int, default=15)
+    args = parser.parse_args()
+    results = [measure(m, args.batch, args.repeats) for m in args.methods]
+    print_table(results)
+    OUT.mkdir(exist_ok=True)
+    (OUT / "update.json").write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
