@@ -74,6 +74,11 @@ class Temperature(nn.Module):
         return losses.temperature_loss(self.log_alpha, logp, self.target_entropy)
 
 
+# The metrics of an update (vanilla SAC: no guiding_*, distill_*, alpha_guiding), in logged order.
+METRICS = ("critic_loss", "q_mean", "guiding_loss", "alpha_guiding", "distill_gap", "control_loss",
+           "alpha_control", "control_entropy", "distill_loss")
+
+
 class UpdateMetrics(Mapping[str, float]):
     """One update's metrics, held as 0-d tensors: floats (one `tolist`) only once they are read."""
 
@@ -126,77 +131,88 @@ class GSACLearner:
                            for name, ms in groups.items()}
         self.updates = 0
 
+    def update(self, batch: dict[str, torch.Tensor], lam: float) -> UpdateMetrics:
+        """One gradient step on every network, in the order of paper Algorithm 1, then the
+        Polyak target update."""
+        opt = self.optimizers
+        critic_loss, metrics = self._critic_loss(batch)
+        opt["critic"].minimise(critic_loss)
+        # D(h_t) before its step: detached in the control loss, regressed onto pi_g below.
+        distilled = self.distill(batch["history"]) if self.guided else None
+        actor_loss, actor_metrics = self._actor_loss(batch, lam, distilled)
+        opt["actors"].minimise(actor_loss)
+        metrics.update(actor_metrics)
+        metrics["alpha_control"] = self.control_temp.alpha  # after their step
+        if self.guided:
+            metrics["alpha_guiding"] = self.guiding_temp.alpha
+            distill_loss = self._distill_loss(batch, distilled)
+            opt["distill"].minimise(distill_loss)
+            metrics["distill_loss"] = distill_loss.detach()
+        losses.polyak_update(self.critic_target, self.critic, self.cfg.sac.tau)
+        self.updates += 1
+        return UpdateMetrics({k: metrics[k] for k in METRICS if k in metrics})
+
+    def _critic_x(self, batch: dict[str, torch.Tensor], prefix: str = "") -> torch.Tensor:
+        """The critic's input: the state for guided methods, o_t for vanilla SAC."""
+        return batch[prefix + ("state" if self.guided else "history")]
+
     def _min_q(self, x: torch.Tensor, actions: list[torch.Tensor]) -> list[torch.Tensor]:
         """min(Q1, Q2)(x, a) for each a in `actions`, all in one critic pass."""
         n = len(actions)
         q = torch.min(*self.critic(x.repeat(n, 1), torch.cat(actions)))
         return list(q.chunk(n))
 
-    def update(self, batch: dict[str, torch.Tensor], lam: float) -> UpdateMetrics:
-        """One gradient step on every network, then the Polyak target update."""
-        opt, gamma = self.optimizers, self.cfg.sac.gamma
-        history, action = batch["history"], batch["action"]
-        if self.guided:
-            critic_x, next_critic_x = batch["state"], batch["next_state"]
-            target_actor, target_alpha = self.guiding, self.guiding_temp.alpha
-            next_actor_x = batch["next_state"]
-        else:
-            critic_x, next_critic_x = history, batch["next_history"]
-            target_actor, target_alpha = self.control, self.control_temp.alpha
-            next_actor_x = batch["next_history"]
-
-        # Critic: TD target from pi_g on s' (vanilla SAC: pi_c on o').
+    def _critic_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Twin-critic regression onto the TD target from pi_g on s' (vanilla SAC: pi_c on o')."""
+        target_actor, target_temp = ((self.guiding, self.guiding_temp) if self.guided
+                                     else (self.control, self.control_temp))
+        next_x = self._critic_x(batch, "next_")
         with torch.no_grad():
-            next_action, next_logp, _ = target_actor(next_actor_x)
-            next_q1, next_q2 = self.critic_target(next_critic_x, next_action)
+            next_action, next_logp, _ = target_actor(next_x)
+            next_q1, next_q2 = self.critic_target(next_x, next_action)
             target = losses.td_target(batch["reward"], batch["terminal"], next_q1, next_q2,
-                                      next_logp, target_alpha, gamma)
-        q1, q2 = self.critic(critic_x, action)
-        critic_loss = losses.critic_loss(q1, q2, target)
-        opt["critic"].minimise(critic_loss)
-        metrics = {"critic_loss": critic_loss.detach(), "q_mean": q1.detach().mean()}
+                                      next_logp, target_temp.alpha, self.cfg.sac.gamma)
+        q1, q2 = self.critic(self._critic_x(batch), batch["action"])
+        loss = losses.critic_loss(q1, q2, target)
+        return loss, {"critic_loss": loss.detach(), "q_mean": q1.detach().mean()}
 
-        # Actors and temperatures against the updated critic. Their losses touch disjoint
-        # parameters (alpha and log pi are detached where they meet, and so is D), so one
-        # gradient of their sum w.r.t. the actor parameters is each one's own gradient, and the
-        # critic, not among them, gets none.
+    def _actor_loss(self, batch: dict[str, torch.Tensor], lam: float, distilled: torch.Tensor | None
+                    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The sum of the actor and temperature losses against the updated critic.
+
+        They touch disjoint parameters (alpha, log pi and D are detached where they meet), so the
+        gradient of the sum w.r.t. the actor parameters is each one's own gradient, and the
+        critic, whose parameters are not among them, gets none.
+        """
+        critic_x = self._critic_x(batch)
         if self.guided:
             # Guiding actor: max-entropy objective on the full state (Eq. 2).
             g_action, g_logp, _ = self.guiding(batch["state"])
         # Control actor on h_t, with the lambda-weighted distillation term (Eq. 3 / 6).
-        c_action, c_logp, c_mean = self.control(history)
+        c_action, c_logp, c_mean = self.control(batch["history"])
         alpha_c = self.control_temp.alpha
+        metrics: dict[str, torch.Tensor] = {}
         if self.guided:
             g_q, c_q = self._min_q(critic_x, [g_action, c_action])
             guiding_loss = losses.max_entropy_actor_loss(g_q, g_logp, self.guiding_temp.alpha)
-            distilled = self.distill(history)
             control_loss = losses.control_actor_loss(c_q, c_logp, alpha_c, c_mean, distilled, lam)
-            actor_loss = (guiding_loss + self.guiding_temp.loss(g_logp)
-                          + control_loss + self.control_temp.loss(c_logp))
+            loss = (guiding_loss + self.guiding_temp.loss(g_logp)
+                    + control_loss + self.control_temp.loss(c_logp))
+            with torch.no_grad():
+                metrics.update(guiding_loss=guiding_loss,
+                               distill_gap=losses.distillation_penalty(c_mean, distilled))
         else:
             (c_q,) = self._min_q(critic_x, [c_action])
             control_loss = losses.max_entropy_actor_loss(c_q, c_logp, alpha_c)
-            actor_loss = control_loss + self.control_temp.loss(c_logp)
-        opt["actors"].minimise(actor_loss)
-        if self.guided:
-            with torch.no_grad():
-                metrics.update(guiding_loss=guiding_loss.detach(),
-                               alpha_guiding=self.guiding_temp.alpha,
-                               distill_gap=losses.distillation_penalty(c_mean, distilled))
-        metrics.update(control_loss=control_loss.detach(), alpha_control=self.control_temp.alpha,
-                       control_entropy=-c_logp.detach().mean())
+            loss = control_loss + self.control_temp.loss(c_logp)
+        metrics.update(control_loss=control_loss.detach(), control_entropy=-c_logp.detach().mean())
+        return loss, metrics
 
-        if self.guided:
-            # D: supervised regression of the updated pi_g's deterministic action from h_t.
-            with torch.no_grad():
-                teacher = self.guiding.deterministic(batch["state"])
-            distill_loss = losses.distillation_loss(distilled, teacher)
-            opt["distill"].minimise(distill_loss)
-            metrics["distill_loss"] = distill_loss.detach()
-
-        losses.polyak_update(self.critic_target, self.critic, self.cfg.sac.tau)
-        self.updates += 1
-        return UpdateMetrics(metrics)
+    def _distill_loss(self, batch: dict[str, torch.Tensor], distilled: torch.Tensor) -> torch.Tensor:
+        """D: supervised regression of the updated pi_g's deterministic action from h_t."""
+        with torch.no_grad():
+            teacher = self.guiding.deterministic(batch["state"])
+        return losses.distillation_loss(distilled, teacher)
 
     def policy_modules(self) -> dict[str, nn.Module]:
         """The networks an actor process needs to act."""

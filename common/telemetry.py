@@ -8,6 +8,7 @@ Scalars are logged on the `env_step` timeline under a fixed set of entity paths 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 
 import rerun as rr
@@ -33,7 +34,7 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
-def update_entities(metrics: dict[str, float]) -> dict[str, float]:
+def update_entities(metrics: Mapping[str, float]) -> dict[str, float]:
     """Entity paths of a learner update's metrics: alpha_* under alpha/, the rest under loss/."""
     return {(f"alpha/{k[len('alpha_'):]}" if k.startswith("alpha_") else f"loss/{k}"): v
             for k, v in metrics.items()}

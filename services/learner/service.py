@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -134,7 +135,7 @@ class LearnerService:
                 self._log_update(metrics)
         return done_any
 
-    def _log_update(self, metrics: dict[str, float]) -> None:
+    def _log_update(self, metrics: Mapping[str, float]) -> None:
         step = self.env_steps
         values = {"lambda": self.lam, "u": self.u, "updates": self.learner.updates,
                   "policy_lag": self.lag_sum / max(self.lag_count, 1), **self.calibration, **metrics}

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import asdict
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +78,7 @@ class SerialTrainer:
             u = self._disagreement(transition)
             lam = self.schedule(t, u)
 
-            step_losses: dict[str, float] = {}
+            step_losses: Mapping[str, float] = {}
             if self.replay.size >= cfg.sac.learning_starts:
                 update_debt += tr.updates_per_step
                 while update_debt >= 1.0:
@@ -126,7 +127,7 @@ class SerialTrainer:
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return summary
 
-    def _log_step(self, t: int, values: dict[str, Any], losses: dict[str, float]) -> None:
+    def _log_step(self, t: int, values: dict[str, Any], losses: Mapping[str, float]) -> None:
         scalars = {"guidance/lambda": values["lambda"]}
         if values["u"] is not None:
             scalars["disagreement/log10_u"] = log10_or_nan(values["u"])
