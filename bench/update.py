@@ -4,9 +4,11 @@
 The two learners take turns, a block of updates each, for `repeats` rounds; each is timed by
 wall clock and by the thread's CPU time (on a shared machine the CPU time is the steadier of
 the two: it leaves out the time the process was descheduled). Figures are medians over the
-rounds; the speedup is the median of the per-round ratios. Also reported: the FLOPs of one
-update (torch.utils.flop_counter), the sgemm rate on the update's own matmul shapes (every
-mm / addmm of one update, replayed back to back), and the compute bound they give.
+rounds; the speedup is the median of the per-round ratios. Also reported: page faults per
+update (glibc hands out fresh pages for 128 KB+ tensors whenever it has trimmed its heap, which
+varies from run to run and costs up to ~0.5 ms an update), the FLOPs of one update
+(torch.utils.flop_counter), the sgemm rate on the update's own matmul shapes (every mm / addmm
+of one update, replayed back to back), and the compute bound they give.
 
 `python -m bench.update` prints a table and writes bench-results/update.json.
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import statistics
 import time
 from pathlib import Path
@@ -81,12 +84,17 @@ def update_flops(update: Callable[[], Any]) -> float:
     return float(counter.get_total_flops())
 
 
-def time_block(update: Callable[[], Any], n: int) -> tuple[float, float]:
-    """(wall, thread CPU) seconds per update over `n` updates."""
-    wall, cpu = time.perf_counter(), time.thread_time()
+def page_faults() -> int:
+    return resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+
+
+def time_block(update: Callable[[], Any], n: int) -> tuple[float, float, float]:
+    """(wall seconds, thread CPU seconds, page faults) per update over `n` updates."""
+    wall, cpu, faults = time.perf_counter(), time.thread_time(), page_faults()
     for _ in range(n):
         update()
-    return (time.perf_counter() - wall) / n, (time.thread_time() - cpu) / n
+    return ((time.perf_counter() - wall) / n, (time.thread_time() - cpu) / n,
+            (page_faults() - faults) / n)
 
 
 def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
@@ -124,6 +132,7 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
         cpu = statistics.median(s[1] for s in samples)
         rows[name] = {"ms_per_update": wall * 1e3, "updates_per_s": 1.0 / wall,
                       "cpu_ms_per_update": cpu * 1e3, "cpu_updates_per_s": 1.0 / cpu,
+                      "page_faults_per_update": statistics.median(s[2] for s in samples),
                       "mflop_per_update": flops[name] / 1e6,
                       "compute_bound_fraction": bound_s / cpu}
     ref, fast = rounds["reference"], rounds["fast"]
@@ -139,18 +148,19 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
-    print("| method | path | ms/update | updates/s | CPU ms/update | MFLOP | bound fraction |")
-    print("|---|---|---|---|---|---|---|")
+    print("| method | path | ms/update | updates/s | CPU ms/update | page faults | MFLOP | "
+          "of compute bound |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in results:
         for path in ("reference", "fast"):
             row = r[path]
             print(f"| {r['method']} | {path} | {row['ms_per_update']:.2f} | {row['updates_per_s']:.0f} | "
-                  f"{row['cpu_ms_per_update']:.2f} | {row['mflop_per_update']:.0f} | "
-                  f"{row['compute_bound_fraction']:.0%} |")
+                  f"{row['cpu_ms_per_update']:.2f} | {row['page_faults_per_update']:.0f} | "
+                  f"{row['mflop_per_update']:.0f} | {row['compute_bound_fraction']:.0%} |")
     for r in results:
-        print(f"{r['method']}: speedup x{r['speedup']:.2f} (CPU time x{r['cpu_speedup']:.2f}); "
-              f"sgemm on the update's {r['matmuls_per_update']} matmul shapes "
-              f"{r['sgemm_gflop_per_s']:.0f} GFLOP/s -> compute bound {r['compute_bound_ms']:.2f} ms")
+        print(f"{r['method']}: fast x{r['speedup']:.2f} (CPU time x{r['cpu_speedup']:.2f}); sgemm on "
+              f"the update's {r['matmuls_per_update']} matmul shapes {r['sgemm_gflop_per_s']:.0f} "
+              f"GFLOP/s -> compute bound {r['compute_bound_ms']:.2f} ms")
 
 
 def main() -> None:

@@ -3,6 +3,13 @@ entropy temperatures, updated in the order of paper Algorithm 1.
 
 Vanilla SAC (`sac.guided = False`) keeps only the control actor and puts the critic on o_t: the
 replay then has no state columns at all, so privileged input cannot reach it.
+
+An update is three gradient steps: the critic; then, against the updated critic, the guiding
+actor, the control actor and both temperatures at once (their losses touch disjoint parameters,
+so one gradient of their sum is each one's own gradient); then D onto the updated guiding
+actor. It computes exactly what one optimiser step per loss would (bench/reference_gsac.py,
+checked bit for bit by tests/test_fast_update.py), with fewer calls, and its metrics stay
+tensors until they are read.
 """
 
 from __future__ import annotations
@@ -156,12 +163,6 @@ class GSACLearner:
         """The critic's input: the state for guided methods, o_t for vanilla SAC."""
         return batch[prefix + ("state" if self.guided else "history")]
 
-    def _min_q(self, x: torch.Tensor, actions: list[torch.Tensor]) -> list[torch.Tensor]:
-        """min(Q1, Q2)(x, a) for each a in `actions`, all in one critic pass."""
-        n = len(actions)
-        q = torch.min(*self.critic(x.repeat(n, 1), torch.cat(actions)))
-        return list(q.chunk(n))
-
     def _critic_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Twin-critic regression onto the TD target from pi_g on s' (vanilla SAC: pi_c on o')."""
         target_actor, target_temp = ((self.guiding, self.guiding_temp) if self.guided
@@ -185,28 +186,29 @@ class GSACLearner:
         critic, whose parameters are not among them, gets none.
         """
         critic_x = self._critic_x(batch)
+        metrics: dict[str, torch.Tensor] = {}
+        terms: list[torch.Tensor] = []
         if self.guided:
             # Guiding actor: max-entropy objective on the full state (Eq. 2).
             g_action, g_logp, _ = self.guiding(batch["state"])
+            g_q = torch.min(*self.critic(critic_x, g_action))
+            guiding_loss = losses.max_entropy_actor_loss(g_q, g_logp, self.guiding_temp.alpha)
+            terms += [guiding_loss, self.guiding_temp.loss(g_logp)]
+            metrics["guiding_loss"] = guiding_loss.detach()
+
         # Control actor on h_t, with the lambda-weighted distillation term (Eq. 3 / 6).
         c_action, c_logp, c_mean = self.control(batch["history"])
+        c_q = torch.min(*self.critic(critic_x, c_action))
         alpha_c = self.control_temp.alpha
-        metrics: dict[str, torch.Tensor] = {}
         if self.guided:
-            g_q, c_q = self._min_q(critic_x, [g_action, c_action])
-            guiding_loss = losses.max_entropy_actor_loss(g_q, g_logp, self.guiding_temp.alpha)
             control_loss = losses.control_actor_loss(c_q, c_logp, alpha_c, c_mean, distilled, lam)
-            loss = (guiding_loss + self.guiding_temp.loss(g_logp)
-                    + control_loss + self.control_temp.loss(c_logp))
             with torch.no_grad():
-                metrics.update(guiding_loss=guiding_loss,
-                               distill_gap=losses.distillation_penalty(c_mean, distilled))
+                metrics["distill_gap"] = losses.distillation_penalty(c_mean, distilled)
         else:
-            (c_q,) = self._min_q(critic_x, [c_action])
             control_loss = losses.max_entropy_actor_loss(c_q, c_logp, alpha_c)
-            loss = control_loss + self.control_temp.loss(c_logp)
+        terms += [control_loss, self.control_temp.loss(c_logp)]
         metrics.update(control_loss=control_loss.detach(), control_entropy=-c_logp.detach().mean())
-        return loss, metrics
+        return sum(terms), metrics
 
     def _distill_loss(self, batch: dict[str, torch.Tensor], distilled: torch.Tensor) -> torch.Tensor:
         """D: supervised regression of the updated pi_g's deterministic action from h_t."""

@@ -2,12 +2,11 @@
 
 Both learners start from the same seed, so from the same weights, and get the same batches,
 lambdas and noise (the global generator reseeded before each update). The fast update runs the
-same floating-point operations on the same operands, only fewer of them per call: the four
-actor losses' gradients from one backward of their sum (each is the only term on its own
-parameters, so autograd adds nothing to it), both actors' critic passes as one 2B-row matmul
-per layer (a row's result does not depend on the other rows), the Adam kernel of
-torch.optim.Adam(fused=True) called directly, in-place ReLUs. So the check is exact equality,
-of every metric and every parameter, after every one of 20 updates.
+same floating-point operations on the same operands, in fewer calls: the four actor losses'
+gradients from one backward of their sum (each is the only term on its own parameters, and the
+sum passes each a gradient of exactly 1), the Adam kernel of torch.optim.Adam(fused=True) called
+directly, in-place ReLUs. So the check is exact equality, of every metric and every parameter,
+after every one of 20 updates.
 """
 
 import json
