@@ -5,10 +5,11 @@ The two learners take turns, a block of updates each, for `repeats` rounds; each
 wall clock and by the thread's CPU time (on a shared machine the CPU time is the steadier of
 the two: it leaves out the time the process was descheduled). Figures are medians over the
 rounds; the speedup is the median of the per-round ratios. Also reported: page faults per
-update (glibc hands out fresh pages for 128 KB+ tensors whenever it has trimmed its heap, which
-varies from run to run and costs up to ~0.5 ms an update), the FLOPs of one update
+update (glibc hands out fresh pages for 128 KB+ tensors whenever it has trimmed its heap; how
+often varies from run to run, a few hundred faults cost ~0.5 ms here), the FLOPs of one update
 (torch.utils.flop_counter), the sgemm rate on the update's own matmul shapes (every mm / addmm
-of one update, replayed back to back), and the compute bound they give.
+of one update, replayed back to back), the compute bound they give (FLOPs / that rate) and the
+fraction of it each path reaches (bound / CPU time per update).
 
 `python -m bench.update` prints a table and writes bench-results/update.json.
 """
@@ -29,16 +30,19 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
 
 from bench.reference_gsac import ReferenceGSACLearner
-from common.config import preset
+from common.config import RunConfig, preset
 from common.gsac import GSACLearner, to_tensors, transition_columns
 
 OUT = Path("bench-results")
 LAMBDA = 0.1
 UPDATES_PER_BLOCK = 10
 WARMUP_UPDATES = 10
+RUSAGE = getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF)
+
+Operands = tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple[int, ...]]
 
 
-def fixed_batch(cfg, batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
+def fixed_batch(cfg: RunConfig, batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
     """One random minibatch with the method's replay columns."""
     rng = np.random.default_rng(seed)
     arrays = {k: rng.normal(size=(batch, *shape)).astype(np.float32)
@@ -52,7 +56,7 @@ class MatmulShapes(TorchDispatchMode):
 
     def __init__(self) -> None:
         super().__init__()
-        self.operands: list[tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple[int, ...]]] = []
+        self.operands: list[Operands] = []  # (shape, strides) of each operand
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         packet = func.overloadpacket
@@ -62,7 +66,7 @@ class MatmulShapes(TorchDispatchMode):
         return func(*args, **(kwargs or {}))
 
 
-def sgemm_peak(operands: list, repeats: int = 10) -> tuple[float, float]:
+def sgemm_peak(operands: list[Operands], repeats: int = 10) -> tuple[float, float]:
     """(FLOPs, best thread CPU seconds) of replaying the recorded matmuls back to back as mm."""
     pairs = [(torch.empty_strided(sa, ta).normal_(), torch.empty_strided(sb, tb).normal_())
              for sa, ta, sb, tb in operands]
@@ -85,7 +89,7 @@ def update_flops(update: Callable[[], Any]) -> float:
 
 
 def page_faults() -> int:
-    return resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    return resource.getrusage(RUSAGE).ru_minflt
 
 
 def time_block(update: Callable[[], Any], n: int) -> tuple[float, float, float]:
@@ -117,7 +121,7 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
             updates["fast"]()
         gemm_flops, gemm_seconds = sgemm_peak(shapes.operands)
 
-        rounds: dict[str, list[tuple[float, float]]] = {name: [] for name in updates}
+        rounds: dict[str, list[tuple[float, float, float]]] = {name: [] for name in updates}
         for _ in range(repeats):
             for name, update in updates.items():
                 rounds[name].append(time_block(update, UPDATES_PER_BLOCK))

@@ -26,6 +26,9 @@ from common.config import ACTION_DIM, RunConfig
 from common.networks import DistillationNet, SquashedGaussianActor, TwinCritic
 
 
+Batch = dict[str, torch.Tensor]
+
+
 def transition_columns(cfg: RunConfig) -> dict[str, tuple[int, ...]]:
     """The replay columns of a method; state columns only where the method is guided."""
     s, h = cfg.env.state_dim, cfg.history_dim
@@ -46,8 +49,8 @@ class FusedAdam:
     per-step Python bookkeeping, `.grad` fields or `zero_grad`.
     """
 
-    def __init__(self, params: list[nn.Parameter], lr: float, betas: tuple[float, float] = (0.9, 0.999),
-                 eps: float = 1e-8):
+    def __init__(self, params: list[nn.Parameter], lr: float,
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
         self.params = params
         self.lr, self.betas, self.eps = lr, betas, eps
         self.exp_avgs = [torch.zeros_like(p) for p in params]
@@ -138,7 +141,7 @@ class GSACLearner:
                            for name, ms in groups.items()}
         self.updates = 0
 
-    def update(self, batch: dict[str, torch.Tensor], lam: float) -> UpdateMetrics:
+    def update(self, batch: Batch, lam: float) -> UpdateMetrics:
         """One gradient step on every network, in the order of paper Algorithm 1, then the
         Polyak target update."""
         opt = self.optimizers
@@ -159,11 +162,11 @@ class GSACLearner:
         self.updates += 1
         return UpdateMetrics({k: metrics[k] for k in METRICS if k in metrics})
 
-    def _critic_x(self, batch: dict[str, torch.Tensor], prefix: str = "") -> torch.Tensor:
+    def _critic_x(self, batch: Batch, prefix: str = "") -> torch.Tensor:
         """The critic's input: the state for guided methods, o_t for vanilla SAC."""
         return batch[prefix + ("state" if self.guided else "history")]
 
-    def _critic_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def _critic_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Twin-critic regression onto the TD target from pi_g on s' (vanilla SAC: pi_c on o')."""
         target_actor, target_temp = ((self.guiding, self.guiding_temp) if self.guided
                                      else (self.control, self.control_temp))
@@ -177,7 +180,7 @@ class GSACLearner:
         loss = losses.critic_loss(q1, q2, target)
         return loss, {"critic_loss": loss.detach(), "q_mean": q1.detach().mean()}
 
-    def _actor_loss(self, batch: dict[str, torch.Tensor], lam: float, distilled: torch.Tensor | None
+    def _actor_loss(self, batch: Batch, lam: float, distilled: torch.Tensor | None
                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The sum of the actor and temperature losses against the updated critic.
 
@@ -210,7 +213,7 @@ class GSACLearner:
         metrics.update(control_loss=control_loss.detach(), control_entropy=-c_logp.detach().mean())
         return sum(terms), metrics
 
-    def _distill_loss(self, batch: dict[str, torch.Tensor], distilled: torch.Tensor) -> torch.Tensor:
+    def _distill_loss(self, batch: Batch, distilled: torch.Tensor) -> torch.Tensor:
         """D: supervised regression of the updated pi_g's deterministic action from h_t."""
         with torch.no_grad():
             teacher = self.guiding.deterministic(batch["state"])
