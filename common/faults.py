@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Iterable
+from collections.abc import Iterable, Mapping
 
 import torch
 
@@ -15,7 +15,7 @@ class RunFailed(RuntimeError):
     """The run cannot go on; str(exc) is the reason, one line."""
 
 
-def check_finite_losses(losses: dict[str, float], updates: int) -> None:
+def check_finite_losses(losses: Mapping[str, float], updates: int) -> None:
     """Raise RunFailed naming the first non-finite value of an update's losses."""
     for name, value in losses.items():
         if not math.isfinite(value):

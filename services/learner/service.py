@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter, deque
+from collections.abc import Mapping
 from typing import Any
 
 from common import builder
@@ -200,7 +201,7 @@ class LearnerService:
         return (self.lambda_from_ensemble
                 and self.env_steps - self.lambda_step > self.ctx.cfg.cluster.max_lambda_lag)
 
-    def _log_update(self, metrics: dict[str, float]) -> None:
+    def _log_update(self, metrics: Mapping[str, float]) -> None:
         step = self.env_steps
         values = {"lambda": self.lam, "u": self.u, "updates": self.learner.updates,
                   "policy_lag": self.lag_sum / max(self.lag_count, 1), **self.calibration, **metrics}

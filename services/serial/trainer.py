@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import asdict
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -95,7 +96,7 @@ class SerialTrainer:
         u = self._disagreement(transition)
         lam = self.schedule(t, u)
 
-        step_losses: dict[str, float] = {}
+        step_losses: Mapping[str, float] = {}
         while self.learner.updates < self.rate.target_updates(t + 1):
             batch = to_tensors(self.replay.sample(cfg.sac.batch_size))
             step_losses = self.learner.update(batch, lam)
@@ -185,7 +186,7 @@ class SerialTrainer:
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return summary
 
-    def _log_step(self, t: int, values: dict[str, Any], losses: dict[str, float]) -> None:
+    def _log_step(self, t: int, values: dict[str, Any], losses: Mapping[str, float]) -> None:
         scalars = {"guidance/lambda": values["lambda"]}
         if values["u"] is not None:
             scalars["disagreement/log10_u"] = log10_or_nan(values["u"])
