@@ -1,0 +1,107 @@
+"""Checkpoint and resume: a serial run killed with -9 and resumed writes exactly the records of
+the same run uninterrupted; run directories are never silently reused."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import checkpoint, rundir
+from common.config import ConfigError
+from common.metrics import read_metrics
+from common.replay import ReplayBuffer
+from services.serial.trainer import SerialTrainer
+from tests.conftest import small_config
+
+TIMING = {"wall", "wall_seconds", "train_seconds", "eval_seconds", "env_steps_per_s",
+          "updates_per_s", "checkpoint_seconds", "run_dir", "run_id"}
+
+
+def records(run_dir: Path) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in read_metrics(run_dir / "metrics.jsonl")]
+
+
+def serial_argv(runs: Path, run_id: str, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "services.serial", "--method", "bagsac", "--level", "severe",
+            "--env", "highway-fast-v0", "--seed", "3", "--steps", "700", "--run-id", run_id,
+            "--runs-dir", str(runs), "--quiet", "--set", "sac.learning_starts=64",
+            "--set", "sac.batch_size=64", "--set", "ensemble.batch_size=64",
+            "--set", "sac.hidden_size=32", "--set", "guidance.warmup_steps=150",
+            "--set", "train.eval_every=250", "--set", "train.eval_episodes=1",
+            "--set", "train.checkpoint_every=300", "--set", 'env.highway_config={"duration": 8}',
+            *extra]
+
+
+@pytest.mark.slow
+def test_a_killed_serial_run_resumes_to_exactly_the_uninterrupted_records(tmp_path):
+    whole = subprocess.run(serial_argv(tmp_path, "whole"), capture_output=True, text=True, timeout=300)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+
+    run_dir = tmp_path / "cut"
+    proc = subprocess.Popen(serial_argv(tmp_path, "cut"), stdout=subprocess.DEVNULL)
+    deadline = time.monotonic() + 240
+    while not (rundir.checkpoint_path(run_dir, "serial").exists() and
+               max((r["env_step"] for r in read_metrics(run_dir / "metrics.jsonl")), default=0) > 450):
+        assert proc.poll() is None and time.monotonic() < deadline, "no checkpoint before the end"
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)  # past the checkpoint at 300: ~150 steps to throw away
+    proc.wait()
+    assert not (run_dir / "summary.json").exists()
+
+    resumed = subprocess.run([sys.executable, "-m", "services.serial", "--config",
+                              str(run_dir / "config.json"), "--resume", "--quiet"],
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    want, got = records(tmp_path / "whole"), records(run_dir)
+    assert len(got) == len(want)
+    for a, b in zip(want, got):
+        assert a == b
+    assert json.loads((run_dir / "summary.json").read_text())["status"] == "done"
+
+
+def test_a_finished_run_is_never_reused_and_an_interrupted_one_starts_clean(tmp_path):
+    cfg = small_config("sac", tmp_path, steps=70)
+    SerialTrainer(cfg, quiet=True).run()
+    with pytest.raises(ConfigError, match="is finished"):
+        SerialTrainer(cfg, quiet=True)
+    with pytest.raises(ConfigError, match="is finished; nothing to resume"):
+        SerialTrainer(cfg, quiet=True, resume=True)
+
+    run_dir = tmp_path / cfg.run_id
+    (run_dir / "summary.json").unlink()  # as if it had been killed before the end
+    stale = len(list(read_metrics(run_dir / "metrics.jsonl")))
+    summary = SerialTrainer(cfg, quiet=True).run()
+    assert summary["status"] == "done"
+    assert len(list(read_metrics(run_dir / "metrics.jsonl"))) == stale  # not appended to
+    assert sorted(p.name for p in run_dir.glob("*.rrd")) == ["serial.rrd"]
+
+
+def test_resume_needs_the_same_config_and_a_checkpoint(tmp_path):
+    cfg = small_config("sac", tmp_path, steps=70)
+    cfg.train.checkpoint_every = 0
+    trainer = SerialTrainer(cfg, quiet=True)
+    trainer.close()
+    with pytest.raises(ConfigError, match="has no checkpoint of serial"):
+        SerialTrainer(cfg, quiet=True, resume=True)
+    cfg.sac.tau = 0.01
+    with pytest.raises(ConfigError, match="^sac.tau: differs from the config of the run to resume"):
+        SerialTrainer(cfg, quiet=True, resume=True)
+
+
+def test_checkpoint_files_round_trip_tensors_generators_and_a_replay(tmp_path):
+    replay = ReplayBuffer(1000, {"x": (3,), "r": ()}, seed=1)
+    replay.add_batch({"x": np.ones((700, 3), np.float32), "r": np.arange(700, dtype=np.float32)})
+    replay.sample(5)
+    checkpoint.save(tmp_path / "c.pt", {"replay": replay.state_dict(), "rng": checkpoint.global_rng_state()})
+    assert not list(tmp_path.glob("*.tmp"))  # written, then renamed
+    copy = ReplayBuffer(1000, {"x": (3,), "r": ()}, seed=99)
+    copy.load_state_dict(checkpoint.load(tmp_path / "c.pt")["replay"])
+    assert (copy.size, copy.cursor) == (700, 700)
+    assert np.array_equal(copy.data["r"][:700], replay.data["r"][:700])
+    assert np.array_equal(copy.sample(16)["r"], replay.sample(16)["r"])  # same sampler state
