@@ -12,6 +12,9 @@ STEPS ?= 6000
 ACTORS ?= 2
 ARGS ?=
 RUN ?= $(shell cat runs/.current 2>/dev/null)
+RESUME ?=
+# `make up RESUME=<run id>` / `make train RESUME=<run id>` continue that run from its checkpoint
+START_FLAGS = $(if $(RESUME),--config runs/$(RESUME)/config.json --resume,$(RUN_FLAGS))
 RUN_FLAGS = --method $(METHOD) --level $(LEVEL) --env $(ENV) --seed $(SEED) --steps $(STEPS)
 
 GRID ?= smoke
@@ -38,7 +41,7 @@ test: install
 # The local cluster: router + learner + ensemble + ACTORS actors + eval actor, followed to the
 # end of the run, e.g. `make up ACTORS=3 METHOD=gsac LEVEL=severe STEPS=50000`.
 up: install
-	$(PY) -m services.cluster up $(RUN_FLAGS) --actors $(ACTORS) $(ARGS)
+	$(PY) -m services.cluster up $(START_FLAGS) $(if $(RESUME),,--actors $(ACTORS)) $(ARGS)
 
 down:
 	$(PY) -m services.cluster down
@@ -53,7 +56,7 @@ view:
 
 # One serial run of Algorithm 1 in one process, e.g. `make train METHOD=sac LEVEL=severe`.
 train: install
-	$(PY) -m services.serial $(RUN_FLAGS) $(ARGS)
+	$(PY) -m services.serial $(START_FLAGS) $(ARGS)
 
 # A named grid of runs (experiments/grids.py), skipping finished runs, e.g.
 # `make experiment GRID=main JOBS=2`; `ARGS="--mode cluster"` runs each on the cluster.

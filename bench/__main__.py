@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import time
 
 from bench import costs, sim, throughput, update
@@ -40,24 +41,21 @@ def machine() -> str:
 def bench_sim(args: argparse.Namespace) -> dict:
     rows = {}
     for env_id in ENVS:
-        stock = sim.measure(env_id, args.sim_steps, accelerated=False)
-        fast = sim.measure(env_id, args.sim_steps, accelerated=True)
-        rows[env_id] = {"stock": stock, "accelerated": fast,
-                        "speedup": fast["env_steps_per_s"] / stock["env_steps_per_s"]}
-        print(f"  sim {env_id:16s} stock {stock['env_steps_per_s']:7.1f}  accelerated "
-              f"{fast['env_steps_per_s']:7.1f} env steps/s  ({rows[env_id]['speedup']:.2f}x)",
-              flush=True)
+        rows[env_id] = r = sim.compare(env_id, args.sim_steps, rounds=2)
+        print(f"  sim {env_id:16s} stock {r['stock_steps_per_s']:7.1f}  accelerated "
+              f"{r['accelerated_steps_per_s']:7.1f} env steps/s  ({r['ratio']:.1f}x)", flush=True)
     return rows
 
 
 def bench_update(args: argparse.Namespace) -> dict:
     rows = {}
     for method in ("bagsac", "sac"):
-        rows[method] = update.measure(method, batch=256)
-        r = rows[method]
-        print(f"  update {method:7s} reference {r['reference_per_s']:6.1f}/s  fast "
-              f"{r['fast_per_s']:6.1f}/s ({r['speedup']:.2f}x); compute bound "
-              f"{r['bound_per_s']:6.1f}/s, reached {r['fraction_of_bound']:.0%}", flush=True)
+        rows[method] = r = update.measure(method, batch=256)
+        bound = 1e3 / r["compute_bound_ms"]
+        print(f"  update {method:7s} reference {r['reference']['updates_per_s']:6.1f}/s  fast "
+              f"{r['fast']['updates_per_s']:6.1f}/s ({r['speedup']:.2f}x); compute bound "
+              f"{bound:6.1f}/s ({r['sgemm_gflop_per_s']:.0f} GFLOP/s sgemm), fast path at "
+              f"{r['fast']['compute_bound_fraction']:.0%} of it", flush=True)
     return rows
 
 
@@ -68,12 +66,12 @@ def bench_throughput(args: argparse.Namespace) -> dict:
         setting = Setting(args.method, args.level, env_id, args.steps)
         cfg = throughput.bench_config(setting, "costs")
         cost = costs.measure_costs(cfg)
-        ceiling = costs.limit(cost, cfg.train.updates_per_step, cpus)
-        row = {"costs": cost, "limit_env_steps_per_s": ceiling, "cpus": cpus,
+        ceiling, bound_by = costs.limit(cost, cfg.train.updates_per_step, cpus)
+        row = {"costs": cost, "limit_env_steps_per_s": ceiling, "limit_set_by": bound_by, "cpus": cpus,
                "serial": throughput.run_serial(setting)}
         print(f"  {env_id}: env step {cost['env_step_s'] * 1e3:.2f} ms, update "
               f"{cost['update_s'] * 1e3:.2f} ms, ensemble {cost['ensemble_step_s'] * 1e3:.2f} ms "
-              f"-> limit {ceiling:.1f} env steps/s on {cpus} CPUs; serial "
+              f"-> limit {ceiling:.1f} env steps/s ({bound_by}); serial "
               f"{row['serial']['env_steps_per_s']:.1f}", flush=True)
         for actors in (1, 2):
             result = throughput.run_cluster(setting, actors, args.port + 10 * i + actors)
@@ -101,6 +99,7 @@ def main() -> None:
     parser.add_argument("--port", type=int, default=7547)
     args = parser.parse_args()
     OUT.mkdir(exist_ok=True)
+    shutil.rmtree(OUT / "runs", ignore_errors=True)  # every bench run starts its runs afresh
     sections = {"sim": bench_sim, "update": bench_update, "throughput": bench_throughput}
     chosen = [s.strip() for s in args.only.split(",")]
     unknown = set(chosen) - set(sections)

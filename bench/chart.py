@@ -28,7 +28,7 @@ def draw(result: dict, path: Path) -> None:
             labels, values, colours = [], [], []
             for env_id, row in data.items():
                 labels += [f"{env_id}\nstock", f"{env_id}\naccelerated"]
-                values += [row["stock"]["env_steps_per_s"], row["accelerated"]["env_steps_per_s"]]
+                values += [row["stock_steps_per_s"], row["accelerated_steps_per_s"]]
                 colours += ["#9e9e9e", "#1f77b4"]
             _bars(ax, labels, values, colours)
             ax.set_title("Simulation: stock vs accelerated highway-env")
@@ -37,7 +37,8 @@ def draw(result: dict, path: Path) -> None:
             labels, values, colours = [], [], []
             for method, row in data.items():
                 labels += [f"{method}\nreference", f"{method}\nfast", f"{method}\ncompute bound"]
-                values += [row["reference_per_s"], row["fast_per_s"], row["bound_per_s"]]
+                values += [row["reference"]["updates_per_s"], row["fast"]["updates_per_s"],
+                           1e3 / row["compute_bound_ms"]]
                 colours += ["#9e9e9e", "#2ca02c", "#d9d9d9"]
             _bars(ax, labels, values, colours)
             ax.set_title("GSAC update, batch 256, one thread")
@@ -50,7 +51,7 @@ def draw(result: dict, path: Path) -> None:
                     labels.append(f"{env_id}\n{mode}")
                     values.append(row[mode]["env_steps_per_s"])
                     colours.append(colour)
-                labels.append(f"{env_id}\n{row['cpus']}-CPU limit")
+                labels.append(f"{env_id}\nlimit")
                 values.append(row["limit_env_steps_per_s"])
                 colours.append("#d9d9d9")
             _bars(ax, labels, values, colours)

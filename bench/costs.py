@@ -1,7 +1,8 @@
 """The cost of each part of one env step, measured in isolation on one thread, and the
 throughput limit they set on a machine: `cpus / (env step + updates per step x update +
 ensemble step)` env steps/s, the most a cluster can reach when every core is busy with useful
-work and nothing else (no transport, no waiting).
+work and nothing else (no transport, no waiting); and, since the learner is one process, at
+most one core's worth of updates: `1 / (updates per step x update)`.
 """
 
 from __future__ import annotations
@@ -57,7 +58,12 @@ def measure_costs(cfg: RunConfig, env_steps: int = 400, updates: int = 200) -> d
     return costs
 
 
-def limit(costs: dict[str, float], updates_per_step: float, cpus: int) -> float:
-    """Env steps/s when `cpus` cores do nothing but env steps, updates and ensemble steps."""
+def limit(costs: dict[str, float], updates_per_step: float, cpus: int) -> tuple[float, str]:
+    """Env steps/s when `cpus` cores do nothing but env steps, updates and ensemble steps, and
+    what sets it: all the cores, or the one core of the learner."""
     per_step = costs["env_step_s"] + updates_per_step * costs["update_s"] + costs["ensemble_step_s"]
-    return cpus / per_step
+    all_cores = cpus / per_step
+    one_learner = 1.0 / (updates_per_step * costs["update_s"])
+    if one_learner < all_cores:
+        return one_learner, "the learner's one core"
+    return all_cores, f"{cpus} CPUs"

@@ -14,7 +14,7 @@ from typing import Any, Callable
 
 import torch
 
-from common import wire
+from common import checkpoint, rundir, wire
 from common.acting import ActingPolicy
 from common.bus import DEFAULT_ENDPOINT, Node, open_session
 from common.cli import add_config_arguments, parse_config
@@ -33,6 +33,8 @@ def service_parser(prog: str, description: str) -> argparse.ArgumentParser:
                         help=f"zenoh router endpoint(s) (default {DEFAULT_ENDPOINT})")
     parser.add_argument("--instance", default="0", help="instance id within the service")
     parser.add_argument("--live", metavar="URL", help="also stream telemetry to a rerun viewer")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from this service's checkpoint in the run directory")
     return parser
 
 
@@ -126,8 +128,20 @@ class ServiceContext:
         self.node.stop_reason = f"signal {signal.Signals(signum).name}"
         self.node.stop.set()
 
-    def metrics(self, filename: str) -> MetricsWriter:
-        return MetricsWriter(self.run_dir / filename)
+    def metrics(self, filename: str, resume_at: int | None = None) -> MetricsWriter:
+        return MetricsWriter(self.run_dir / filename, resume_at)
+
+    def checkpoint_path(self) -> Path:
+        """Where this service's checkpoint goes (`checkpoints/<service>-<instance>.pt`)."""
+        return rundir.checkpoint_path(self.run_dir, self.name)
+
+    def saved_state(self) -> dict[str, Any] | None:
+        """The checkpoint to resume from (with --resume, when there is one)."""
+        path = self.checkpoint_path()
+        if not (self.args.resume and path.exists()):
+            return None
+        self.say(f"resuming from {path}")
+        return checkpoint.load(path)
 
     def say(self, text: str) -> None:
         print(f"[{self.name}] {text}", flush=True)

@@ -1,8 +1,8 @@
 """`python -m experiments.sweep GRID [--jobs N] [--mode serial|cluster]`: run a named grid.
 
-Runs already complete (a `summary.json` beside a config equal to the spec's) are skipped, so
-an interrupted grid resumes where it stopped; an incomplete run directory is started again
-from scratch. Up to `--jobs` runs go at once (serial mode; the cluster uses every core by
+Runs already complete (status done in `summary.json`, beside a config equal to the spec's) are
+skipped, so an interrupted grid resumes where it stopped; an interrupted run continues from its
+last checkpoint (`--resume`), or starts again from scratch when it has none. Up to `--jobs` runs go at once (serial mode; the cluster uses every core by
 itself, so cluster mode runs one at a time). Overall progress and an ETA are printed every
 `--refresh` seconds.
 """
@@ -19,33 +19,47 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from common import rundir
 from common.config import MISSING, config_differences, lookup
 from experiments.grids import GRIDS, RunSpec, grid
 
 CLUSTER_BASE_PORT = 7800
 
 
-def is_complete(spec: RunSpec, runs_dir: Path) -> bool:
-    run_dir = runs_dir / spec.run_id
+def same_config(spec: RunSpec, runs_dir: Path) -> bool:
+    """Whether the run directory holds this spec's config."""
     try:
-        saved = json.loads((run_dir / "config.json").read_text())
+        saved = json.loads((runs_dir / spec.run_id / "config.json").read_text())
     except (OSError, ValueError):
         return False
     expected = spec.config(str(runs_dir)).to_dict()
     # A field that only one side has (the config gained or lost it since) is no difference.
-    differing = [d for d in config_differences(expected, saved)
-                 if MISSING not in (lookup(saved, d, MISSING), lookup(expected, d, MISSING))]
-    return (run_dir / "summary.json").exists() and not differing
+    return not [d for d in config_differences(expected, saved)
+                if MISSING not in (lookup(saved, d, MISSING), lookup(expected, d, MISSING))]
+
+
+def is_complete(spec: RunSpec, runs_dir: Path) -> bool:
+    return same_config(spec, runs_dir) and rundir.status_of(runs_dir / spec.run_id) == "done"
+
+
+def resumable(spec: RunSpec, runs_dir: Path, mode: str) -> bool:
+    """An interrupted run of this spec with a checkpoint of the process that resumes it."""
+    process = "serial" if mode == "serial" else "learner-0"
+    return (same_config(spec, runs_dir)
+            and rundir.checkpoint_path(runs_dir / spec.run_id, process).exists())
 
 
 
-def command(spec: RunSpec, mode: str, runs_dir: Path, slot: int, actors: int) -> list[str]:
+def command(spec: RunSpec, mode: str, runs_dir: Path, slot: int, actors: int,
+            resume: bool = False) -> list[str]:
+    config = (["--config", str(runs_dir / spec.run_id / "config.json"), "--resume"] if resume
+              else spec.cli_args())
     if mode == "serial":
-        return [sys.executable, "-m", "services.serial", *spec.cli_args(), "--runs-dir",
+        return [sys.executable, "-m", "services.serial", *config, "--runs-dir",
                 str(runs_dir), "--set", "train.progress_every=1000"]
-    return [sys.executable, "-m", "services.cluster", "up", *spec.cli_args(), "--runs-dir",
-            str(runs_dir), "--actors", str(actors), "--port", str(CLUSTER_BASE_PORT + slot),
-            "--refresh", "30"]
+    return [sys.executable, "-m", "services.cluster", "up", *config, "--runs-dir",
+            str(runs_dir), *([] if resume else ["--actors", str(actors)]),
+            "--port", str(CLUSTER_BASE_PORT + slot), "--refresh", "30"]
 
 
 def last_env_step(run_dir: Path) -> int:
@@ -96,14 +110,16 @@ def sweep(name: str, specs: list[RunSpec], runs_dir: Path, jobs: int, mode: str,
             while queue and free:
                 spec, slot = queue.pop(0), free.pop(0)
                 run_dir = runs_dir / spec.run_id
-                shutil.rmtree(run_dir, ignore_errors=True)  # an interrupted run starts over
-                run_dir.mkdir(parents=True)
-                log = (run_dir / "sweep.log").open("w")
-                proc = subprocess.Popen(command(spec, mode, runs_dir, slot, actors), stdout=log,
+                resume = resumable(spec, runs_dir, mode)
+                if not resume:
+                    shutil.rmtree(run_dir, ignore_errors=True)  # no checkpoint: start over
+                    run_dir.mkdir(parents=True)
+                log = (run_dir / "sweep.log").open("a" if resume else "w")
+                proc = subprocess.Popen(command(spec, mode, runs_dir, slot, actors, resume), stdout=log,
                                         stderr=subprocess.STDOUT,
                                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
                 running.append(Running(spec, proc, slot, time.monotonic()))
-                print(f"  start {spec.run_id}", flush=True)
+                print(f"  {'resume' if resume else 'start'} {spec.run_id}", flush=True)
             for r in list(running):
                 if r.proc.poll() is None:
                     continue

@@ -107,3 +107,30 @@ def test_sigterm_to_the_launcher_stops_every_child_and_frees_the_port(tmp_path):
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as servers do: TIME_WAIT is fine
         s.bind(("127.0.0.1", PORT + 2))
         s.listen()
+
+
+def test_a_killed_learner_is_resumed_from_its_checkpoint_with_the_right_counts(tmp_path):
+    sets = ("train.checkpoint_every=400", "train.eval_every=300", "train.eval_episodes=1")
+    run = Launch(tmp_path, "resumed", PORT + 3, 1200, *sets)
+    run.wait_for_step(650)
+    os.kill(run.pids()["learner-0"], signal.SIGKILL)
+    code, summary, out = run.finish()
+    assert code == 1 and summary["status"] == "failed"
+    assert "learner exited with code -9" in summary["reason"]
+    assert (run.run_dir / "checkpoints" / "learner-0.pt").exists()
+    assert (run.run_dir / "checkpoints" / "ensemble-0.pt").exists()
+
+    resume = subprocess.run(
+        [sys.executable, "-m", "services.cluster", "up", "--config", str(run.run_dir / "config.json"),
+         "--resume", "--runs-dir", str(tmp_path), "--port", str(PORT + 3), "--refresh", "1"],
+        capture_output=True, text=True, timeout=400)
+    assert resume.returncode == 0, resume.stdout[-3000:]
+    summary = json.loads((run.run_dir / "summary.json").read_text())
+    assert summary["status"] == "done"
+    assert summary["env_steps"] == 1200 and summary["updates"] == 1200 - 64 + 1
+    assert "resumed at env step 400" in (run.run_dir / "logs" / "learner-0.log").read_text()
+    from common.metrics import read_metrics
+    evals = [e["env_step"] for e in read_metrics(run.run_dir / "metrics.jsonl", "eval")]
+    assert evals == [300, 600, 900, 1200]  # none lost, none twice: cut back to the checkpoint
+    assert [e["policy_version"] for e in read_metrics(run.run_dir / "metrics.jsonl", "eval")] == \
+        [k - 64 + 1 for k in evals]

@@ -21,10 +21,10 @@ from typing import Any
 
 import zenoh
 
-from common import wire
+from common import rundir, wire
 from common.bus import AliveSet, client_config, open_session
 from common.cli import add_config_arguments, parse_config
-from common.config import RunConfig, from_dict
+from common.config import ConfigError, RunConfig, from_dict
 from common.keys import Keys
 from common.procstat import CpuWindow
 from services.cluster.supervisor import Supervisor, wait_all
@@ -38,13 +38,15 @@ def run_dir_of(cfg: RunConfig) -> Path:
 
 
 def service_commands(cfg: RunConfig, config_path: Path, endpoint: str,
-                     live: str | None) -> dict[str, list[str]]:
-    """name -> argv of every service process of the run."""
+                     live: str | None, resume: bool = False) -> dict[str, list[str]]:
+    """name -> argv of every service process of the run. The ensemble always resumes from its
+    checkpoint when there is one (a fresh run has none), so a restarted ensemble keeps its
+    models and calibration; the learner resumes when the run does."""
     py = [sys.executable, "-m"]
     common = ["--config", str(config_path), "--connect", endpoint] + (["--live", live] if live else [])
-    commands = {"learner-0": py + ["services.learner"] + common}
+    commands = {"learner-0": py + ["services.learner"] + common + (["--resume"] if resume else [])}
     if cfg.ensemble.enabled:
-        commands["ensemble-0"] = py + ["services.ensemble"] + common
+        commands["ensemble-0"] = py + ["services.ensemble"] + common + ["--resume"]
     for i in range(cfg.cluster.actors):
         commands[f"actor-{i}"] = py + ["services.actor", "--instance", str(i)] + common
     if cfg.cluster.eval_actor and cfg.train.eval_episodes:
@@ -56,11 +58,12 @@ class Monitor:
     """A zenoh client that watches progress, lambda, eval and liveliness for the progress line.
 
     It also times the run's CPU window: from the first progress with inserted transitions to
-    the progress that says training is done.
+    the first that has them all (train actors stop there, so their CPU time is still readable).
     """
 
-    def __init__(self, session: zenoh.Session, keys: Keys, schemas: wire.Schemas, cpu: CpuWindow):
-        self.cpu = cpu
+    def __init__(self, session: zenoh.Session, keys: Keys, schemas: wire.Schemas, cpu: CpuWindow,
+                 total_steps: int):
+        self.cpu, self.total_steps = cpu, total_steps
         self.progress: dict[str, Any] = {}
         self.lam: dict[str, Any] = {}
         self.eval: dict[str, Any] = {}
@@ -81,7 +84,7 @@ class Monitor:
             if attr == "progress":
                 if scalars["env_step"] > 0:
                     self.cpu.start()
-                if scalars["done"]:
+                if scalars["done"] or scalars["env_step"] >= self.total_steps:
                     self.cpu.stop()
         return on_sample
 
@@ -114,6 +117,11 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
         cfg.cluster.actors = args.actors
         cfg.validate()
     run_dir = run_dir_of(cfg)
+    try:
+        rundir.prepare(run_dir, cfg, args.resume, "learner-0")
+    except ConfigError as exc:
+        print(f"config error: {exc}", file=sys.stderr)
+        return 2
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_path = run_dir / "config.json"
     config_path.write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
@@ -128,15 +136,16 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
         children.start("router", [sys.executable, "-m", "services.router", "--listen", endpoint])
         _write_pids(run_dir, children)
         session = open_session([endpoint], timeout_s=30.0)
-        commands = service_commands(cfg, config_path, endpoint, args.live)
+        commands = service_commands(cfg, config_path, endpoint, args.live, args.resume)
         for name, argv in commands.items():
-            children.start(name, argv)
+            children.start(name, argv, append=args.resume)
         _write_pids(run_dir, children)
         print(f"run {cfg.run_id}: {cfg.method} / {cfg.pomdp.level} / {cfg.env.env_id}, "
               f"{cfg.cluster.actors} actors, {cfg.train.total_steps} steps; logs in {run_dir / 'logs'}",
               flush=True)
         cpu.processes = children.procs
-        monitor = Monitor(session, Keys(cfg.run_id), wire.Schemas(cfg, {}), cpu)
+        monitor = Monitor(session, Keys(cfg.run_id), wire.Schemas(cfg, {}), cpu,
+                          cfg.train.total_steps)
         names = list(commands)
         start_t = time.monotonic()
         reported: set[str] = set()
@@ -312,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
     up_parser.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1")
     up_parser.add_argument("--live", metavar="URL", help="also stream to a rerun viewer")
     up_parser.add_argument("--refresh", type=float, default=2.0, help="seconds between lines")
+    up_parser.add_argument("--resume", action="store_true",
+                           help="continue the run of --config runs/<id>/config.json from its checkpoints")
     for name in ("down", "status"):
         p = sub.add_parser(name)
         p.add_argument("--runs-dir", default="runs")

@@ -32,8 +32,9 @@ class Supervisor:
     children: dict[str, Child] = field(default_factory=dict)
     history: list[dict] = field(default_factory=list)  # every restart: name, exit code, when
 
-    def start(self, name: str, argv: list[str]) -> None:
-        self.children[name] = Child(argv, self._spawn(name, argv, "w"))
+    def start(self, name: str, argv: list[str], append: bool = False) -> None:
+        """Start `name`; its log is new, or continued (`append`, for a resumed run)."""
+        self.children[name] = Child(argv, self._spawn(name, argv, "a" if append else "w"))
 
     def _spawn(self, name: str, argv: list[str], mode: str) -> subprocess.Popen:
         log = (self.log_dir / f"{name}.log").open(mode)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from common import builder
+from common import builder, checkpoint
 from common.service import WAIT_NOTICE_S, ServiceContext
 from common.telemetry import log10_or_nan
 
@@ -28,6 +28,9 @@ class EnsembleService:
         builder.seed_process(cfg.train.seed, cfg.train.torch_threads)
         self.ensemble = builder.make_ensemble(cfg)
         self.schedule = builder.make_schedule(cfg)
+        saved = ctx.saved_state()
+        if saved:
+            self._restore(saved)
         self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions)
         self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, latest_only=True)
         self.lambda_tx = ctx.node.publisher(ctx.keys.lam)
@@ -52,7 +55,25 @@ class EnsembleService:
             ctx.telemetry.scalars(self.env_step, scalars)
             self.last = {"lambda": lam, "u": u, "u_lo": calib.get("u_lo"), "u_hi": calib.get("u_hi")}
             self.env_step += 1
+            every = cfg.train.checkpoint_every
+            if every and self.env_step % every == 0 and self.env_step < cfg.train.total_steps:
+                self._checkpoint()
         self._publish_lambda()
+
+    def _checkpoint(self) -> None:
+        """Models, replay, calibration and counts, written atomically."""
+        checkpoint.save(self.ctx.checkpoint_path(), {
+            "ensemble": self.ensemble.state_dict(), "schedule": self.schedule.state_dict(),
+            "env_step": self.env_step, "warmup_origin": self.warmup_origin, "last": self.last,
+            "rng": checkpoint.global_rng_state()})
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        self.ensemble.load_state_dict(state["ensemble"])
+        self.schedule.load_state_dict(state["schedule"])
+        self.env_step, self.warmup_origin = state["env_step"], state["warmup_origin"]
+        self.last = state["last"]
+        checkpoint.set_global_rng_state(state["rng"])
+        self.ctx.say(f"resumed at env step {self.env_step}")
 
     def _publish_lambda(self) -> None:
         calibrated = bool(self.schedule.calibration()) or not self.schedule.needs_disagreement

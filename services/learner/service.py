@@ -24,7 +24,7 @@ from collections import Counter, deque
 from collections.abc import Mapping
 from typing import Any
 
-from common import builder
+from common import builder, checkpoint
 from common.acting import ActingPolicy
 from common.bus import AliveSet
 from common.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
@@ -91,8 +91,13 @@ class LearnerService:
         self.snapshot_tx = ctx.node.publisher(keys.eval_snapshots, lossless=True)
         self.progress_tx = ctx.node.publisher(keys.progress)
         self.alive = AliveSet(ctx.session, keys)
-        self.metrics = ctx.metrics("metrics.jsonl")
+        saved = ctx.saved_state()
+        self.metrics = ctx.metrics("metrics.jsonl", saved["metrics_bytes"] if saved else None)
         self.next_snapshot = self._final_eval_step() and cfg.train.eval_every  # 0: no evaluations
+        self.last_snapshot = 0  # the label of the newest snapshot sent
+        every = cfg.train.checkpoint_every
+        self.next_checkpoint = every if 0 < every < cfg.train.total_steps else 0
+        self.checkpoint_seconds: list[float] = []
         self.last_eval_step = 0
         self.last_eval_return: float | None = None
         self.eval_seconds = 0.0  # the eval actor's time spent evaluating, concurrent with training
@@ -101,6 +106,8 @@ class LearnerService:
         self.first_insert: float | None = None  # throughput counts from the first data ...
         self.finished_at: float | None = None  # ... to the last update
         self.idle_s = 0.0  # time spent waiting for data: > 0 means the actors are the bottleneck
+        if saved:
+            self._restore(saved)
         ctx.ready()
 
     @property
@@ -122,8 +129,9 @@ class LearnerService:
         """Rows that may enter the replay now: up to the run's total, and no further than the
         next evaluation step until its snapshot is out."""
         room = self.ctx.cfg.train.total_steps - self.env_steps
-        if self.next_snapshot:
-            room = min(room, self.next_snapshot - self.env_steps)
+        for boundary in (self.next_snapshot, self.next_checkpoint):
+            if boundary:
+                room = min(room, boundary - self.env_steps)
         return room
 
     def _insert(self) -> None:
@@ -223,10 +231,58 @@ class LearnerService:
         arrays = {k: v.detach().numpy() for k, v in policy_state(self.policy).items()}
         self.ctx.publish(self.snapshot_tx, self.ctx.schemas.weights,
                          {"policy_version": self.learner.updates, "env_step": self.env_steps}, arrays)
+        self.last_snapshot = self.next_snapshot
         following = self.next_snapshot + cfg.train.eval_every
         self.next_snapshot = following if following <= self._final_eval_step() else 0
         self._insert()
         return True
+
+    def _checkpoint(self) -> bool:
+        """At a checkpoint step with its updates done, its snapshot sent and every sent snapshot
+        scored (an eval result after the checkpoint would be cut from the metrics on resume),
+        write the learner's state."""
+        cfg = self.ctx.cfg
+        if not (self.next_checkpoint and self.env_steps == self.next_checkpoint
+                and self.learner.updates >= self.target_updates()
+                and self.next_snapshot != self.env_steps
+                and self.last_eval_step >= self.last_snapshot):
+            return False
+        now = time.monotonic()
+        state = {
+            "learner": self.learner.state_dict(), "replay": self.replay.state_dict(),
+            "inserted": dict(self.inserted), "surplus": self.surplus,
+            "lag": [self.lag_sum, self.lag_count], "lam": self.lam, "u": self.u,
+            "calibration": self.calibration, "lambda_messages": self.lambda_messages,
+            "lambda_step": self.lambda_step, "lambda_lag": vars(self.lambda_lag),
+            "next_snapshot": self.next_snapshot, "last_snapshot": self.last_snapshot,
+            "last_eval_step": self.last_eval_step, "last_eval_return": self.last_eval_return,
+            "eval_seconds": self.eval_seconds, "idle_s": self.idle_s,
+            "train_seconds": now - (self.first_insert or now),
+            "rng": checkpoint.global_rng_state(), "metrics_bytes": self.metrics.tell(),
+        }
+        self.checkpoint_seconds.append(checkpoint.save(self.ctx.checkpoint_path(), state))
+        following = self.next_checkpoint + cfg.train.checkpoint_every
+        self.next_checkpoint = following if following < cfg.train.total_steps else 0
+        self._insert()
+        return True
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        self.learner.load_state_dict(state["learner"])
+        self.replay.load_state_dict(state["replay"])
+        self.inserted = Counter(state["inserted"])
+        self.surplus, (self.lag_sum, self.lag_count) = state["surplus"], state["lag"]
+        self.lam, self.u, self.calibration = state["lam"], state["u"], state["calibration"]
+        self.lambda_messages, self.lambda_step = state["lambda_messages"], state["lambda_step"]
+        vars(self.lambda_lag).update(state["lambda_lag"])
+        self.next_snapshot, self.last_snapshot = state["next_snapshot"], state["last_snapshot"]
+        self.last_eval_step, self.last_eval_return = state["last_eval_step"], state["last_eval_return"]
+        self.eval_seconds, self.idle_s = state["eval_seconds"], state["idle_s"]
+        self.first_insert = time.monotonic() - state["train_seconds"]
+        checkpoint.set_global_rng_state(state["rng"])
+        every, total = self.ctx.cfg.train.checkpoint_every, self.ctx.cfg.train.total_steps
+        following = self.env_steps + every
+        self.next_checkpoint = following if following < total else 0
+        self.ctx.say(f"resumed at env step {self.env_steps}, update {self.learner.updates}")
 
     def _publish_weights(self) -> None:
         state = policy_state(self.policy)
@@ -281,7 +337,7 @@ class LearnerService:
         last_progress = last_notice = 0.0
         while not ctx.node.stop.is_set():
             self._ingest()
-            busy = self._update() | self._publish_snapshot()
+            busy = self._update() | self._publish_snapshot() | self._checkpoint()
             now = time.monotonic()
             self.watchdog.moved(self.env_steps, self.learner.updates)
             if now - last_progress >= cfg.cluster.progress_every_s:
@@ -320,6 +376,8 @@ class LearnerService:
         elif self.next_snapshot and self.env_steps == self.next_snapshot \
                 and EVAL_ACTOR not in self.alive.names:
             waiting = f" | waiting for {EVAL_ACTOR} to evaluate env step {self.next_snapshot}"
+        elif self.next_checkpoint == self.env_steps and self.last_eval_step < self.last_snapshot:
+            waiting = f" | checkpoint waits for the eval of env step {self.last_snapshot}"
         return waiting
 
     def _status_line(self) -> None:
@@ -346,6 +404,7 @@ class LearnerService:
                    "lambda_lag": self.lambda_lag.report(),
                    "max_lambda_lag": ctx.cfg.cluster.max_lambda_lag,
                    "initial_weights": self.initial_weights,
+                   "checkpoint_seconds": max(self.checkpoint_seconds, default=None),
                    "learner_idle_fraction": self.idle_s / training,
                    "dropped_payloads": dict(ctx.node.drops.counts),
                    "surplus_transitions": self.surplus, "run_dir": str(ctx.run_dir)}
