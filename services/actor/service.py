@@ -29,6 +29,7 @@ from common.telemetry import eval_entities
 class ActorService:
     def __init__(self, argv: list[str] | None = None):
         self.sent = 0
+        self.sending = False
         self.episodes = 0
         self.evals_done = 0
         self.paused_s = 0.0
@@ -122,10 +123,11 @@ class ActorService:
             self._poll()
             if self.progress and self.progress["env_step"] >= cfg.train.total_steps:
                 break
-            missing = self._missing() if self.sent == 0 else None
+            missing = self._missing() if not self.sending else None
             if missing:
                 notice = self._wait(missing, notice)
                 continue
+            self.sending = True  # the run has what it needs; a restarted actor checks again
             if self._too_far_ahead():
                 notice = self._wait(f"the learner to catch up ({ctx.keys.progress})", notice)
                 continue
