@@ -147,7 +147,8 @@ class Node:
     def inbox(self, key: str, schema: wire.Schema, latest_only: bool = False) -> "Inbox":
         """Subscribe `key`; decoded, validated messages are read with `Inbox.drain()`."""
         box = Inbox(self, schema, latest_only)
-        self._declared.append(self.session.declare_subscriber(key, box.on_sample))
+        box.subscriber = self.session.declare_subscriber(key, box.on_sample)
+        self._declared.append(box.subscriber)
         return box
 
     def publisher(self, key: str, lossless: bool = False) -> zenoh.Publisher:
@@ -176,9 +177,17 @@ class Inbox:
     def __init__(self, node: Node, schema: wire.Schema, latest_only: bool):
         self.node, self.schema, self.latest_only = node, schema, latest_only
         self.queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self.subscriber: Any = None
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         self.queue.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def close(self) -> None:
+        """Stop receiving (the service needs no more of this key)."""
+        try:
+            self.subscriber.undeclare()
+        except zenoh.ZError:
+            pass
 
     def drain(self, limit: int | None = None) -> list[wire.Message]:
         """Valid messages received since the last call (only the newest if `latest_only`)."""

@@ -89,16 +89,16 @@ def cluster(tmp_path_factory):
         session.put(key, payload)
     session.put(keys.transitions("outsider"), outsider_batch())
 
-    conflicting = subprocess.run(
-        [sys.executable, "-m", "services.learner", "--config", str(runs / RUN / "config.json"),
-         "--instance", "9", "--connect", f"tcp/127.0.0.1:{PORT}",
-         "--set", "pomdp.history_length=2"], capture_output=True, text=True, timeout=120)
-
     def statuses():
         replies = [json.loads(r.ok.payload.to_bytes())
                    for r in session.get(keys.all_status, timeout=2.0) if r.ok]
         return {f"{b['service']}-{b['instance']}": b for b in replies}
+    time.sleep(1.0)  # the bad payloads reach every service; train actors stop at the run's end
     status = statuses()
+    conflicting = subprocess.run(
+        [sys.executable, "-m", "services.learner", "--config", str(runs / RUN / "config.json"),
+         "--instance", "9", "--connect", f"tcp/127.0.0.1:{PORT}",
+         "--set", "pomdp.history_length=2"], capture_output=True, text=True, timeout=120)
     out, _ = launcher.communicate(timeout=600)
     session.close()
     return {"runs": runs, "run_dir": runs / RUN, "launcher": launcher, "output": out,

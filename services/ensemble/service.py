@@ -32,7 +32,7 @@ class EnsembleService:
         if saved:
             self._restore(saved)
         self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions)
-        self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, latest_only=True)
+        self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress)
         self.lambda_tx = ctx.node.publisher(ctx.keys.lam)
         ctx.ready()
 
@@ -81,11 +81,14 @@ class EnsembleService:
             "env_step": self.env_step, "calibrated": calibrated, **self.last})
 
     def _join(self) -> bool:
-        """Take the learner's env-step count before scoring anything; False until it is known."""
-        progress = self.progress.drain()
+        """Take the learner's env-step count when this process subscribed (its first progress
+        message: every transition after it is queued here) before scoring anything; False
+        until it is known."""
+        progress = self.progress.drain(limit=1)
         if not progress:
             return False
-        learner_steps = progress[-1].scalars["env_step"]
+        self.progress.close()
+        learner_steps = progress[0].scalars["env_step"]
         if learner_steps > self.env_step + self.ctx.cfg.cluster.max_lambda_lag:  # a late joiner
             self.ctx.say(f"joining the run at env step {learner_steps} (had {self.env_step})")
             self.env_step = learner_steps
