@@ -13,7 +13,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 def _bars(ax, labels: list[str], values: list[float], colours: list[str]) -> None:
     bars = ax.bar(labels, values, color=colours)
     ax.bar_label(bars, fmt="%.1f", fontsize=8)
-    ax.tick_params(axis="x", labelsize=8, rotation=20)
+    ax.tick_params(axis="x", labelsize=7, rotation=35)
+    for label in ax.get_xticklabels():
+        label.set_horizontalalignment("right")
 
 
 def draw(result: dict, path: Path) -> None:
