@@ -2,7 +2,7 @@
 
 1. `sim`: env steps/s of stock vs accelerated highway-env (bench/sim.py);
 2. `update`: the isolated GSAC update rate, reference vs fast path, beside its compute bound
-   (bench/update.py);
+   (bench/update.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
 3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation
    and the limit they set on this machine's cores; then training throughput of the serial
    trainer and of the cluster with 1 and 2 actors, each process's CPU share, and the fraction
@@ -21,7 +21,7 @@ import platform
 import shutil
 import time
 
-from bench import costs, sim, throughput, update
+from bench import checkpoint, costs, sim, throughput, update
 from bench.throughput import OUT, Setting
 from common.procstat import usable_cpus
 
@@ -59,6 +59,13 @@ def bench_update(args: argparse.Namespace) -> dict:
     return rows
 
 
+def bench_checkpoint(args: argparse.Namespace) -> dict:
+    result = checkpoint.measure()
+    print(f"  checkpoint of a {result['rows']}-row replay: {result['megabytes']:.0f} MB written in "
+          f"{result['write_s']:.2f} s, read in {result['read_s']:.2f} s", flush=True)
+    return result
+
+
 def bench_throughput(args: argparse.Namespace) -> dict:
     rows = {}
     cpus = usable_cpus()
@@ -90,7 +97,7 @@ def bench_throughput(args: argparse.Namespace) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", default="sim,update,throughput",
+    parser.add_argument("--only", default="sim,update,checkpoint,throughput",
                         help="comma-separated sections to run")
     parser.add_argument("--method", default="bagsac")
     parser.add_argument("--level", default="moderate")
@@ -100,7 +107,8 @@ def main() -> None:
     args = parser.parse_args()
     OUT.mkdir(exist_ok=True)
     shutil.rmtree(OUT / "runs", ignore_errors=True)  # every bench run starts its runs afresh
-    sections = {"sim": bench_sim, "update": bench_update, "throughput": bench_throughput}
+    sections = {"sim": bench_sim, "update": bench_update, "checkpoint": bench_checkpoint,
+                "throughput": bench_throughput}
     chosen = [s.strip() for s in args.only.split(",")]
     unknown = set(chosen) - set(sections)
     if unknown:

@@ -59,17 +59,19 @@ class Launch:
         return code, json.loads((self.run_dir / "summary.json").read_text()), "".join(self.lines)
 
 
-def test_killed_actor_and_ensemble_are_restarted_and_the_run_completes(tmp_path):
+def test_killed_actor_ensemble_and_router_are_restarted_and_the_run_completes(tmp_path):
     run = Launch(tmp_path, "survives", PORT, 1500)
     run.wait_for_step(300)
     os.kill(run.pids()["actor-1"], signal.SIGKILL)
     run.wait_for_step(700)
     os.kill(run.pids()["ensemble-0"], signal.SIGKILL)
+    run.wait_for_step(1000)
+    os.kill(run.pids()["router"], signal.SIGKILL)  # every session reconnects to the new one
     code, summary, out = run.finish()
     assert code == 0, out[-3000:]
     assert summary["status"] == "done"
     assert summary["env_steps"] == 1500 and summary["updates"] == 1500 - 64 + 1
-    assert sorted(r["process"] for r in summary["restarts"]) == ["actor-1", "ensemble-0"]
+    assert sorted(r["process"] for r in summary["restarts"]) == ["actor-1", "ensemble-0", "router"]
     assert all(r["exit_code"] == -signal.SIGKILL for r in summary["restarts"])
     assert "ensemble-0 exited with code -9; restarting" in out
     # the restarted processes wrote new recordings beside the first ones

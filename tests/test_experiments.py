@@ -180,3 +180,26 @@ def test_a_run_is_complete_only_with_a_summary_and_the_same_config(tmp_path):
     saved["guidance"]["lambda_max"] = 0.3  # a different experiment
     (run_dir / "config.json").write_text(json.dumps(saved))
     assert not is_complete(spec, tmp_path)
+
+
+def test_a_failed_run_is_not_complete_and_an_interrupted_one_resumes_from_its_checkpoint(tmp_path):
+    from common import rundir
+    from experiments.sweep import command, is_complete, resumable
+
+    spec = grid("smoke")[0]
+    run_dir = tmp_path / spec.run_id
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text(json.dumps(spec.config(str(tmp_path)).to_dict()))
+    (run_dir / "summary.json").write_text(json.dumps({"status": "failed", "reason": "x"}))
+    assert not is_complete(spec, tmp_path)  # a failed run is run again
+    (run_dir / "summary.json").unlink()
+    assert not resumable(spec, tmp_path, "serial")  # no checkpoint: from scratch
+    assert "--resume" not in command(spec, "serial", tmp_path, 0, 2, resume=False)
+    checkpoint = rundir.checkpoint_path(run_dir, "serial")
+    checkpoint.parent.mkdir()
+    checkpoint.write_bytes(b"")
+    assert resumable(spec, tmp_path, "serial") and not resumable(spec, tmp_path, "cluster")
+    argv = command(spec, "serial", tmp_path, 0, 2, resume=True)
+    assert argv[argv.index("--config") + 1] == str(run_dir / "config.json") and "--resume" in argv
+    cluster = command(spec, "cluster", tmp_path, 1, 2, resume=True)
+    assert "--resume" in cluster and "--actors" not in cluster  # the run's own config decides
