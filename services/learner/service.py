@@ -127,7 +127,7 @@ class LearnerService:
 
     def _insert_limit(self) -> int:
         """Rows that may enter the replay now: up to the run's total, and no further than the
-        next evaluation step until its snapshot is out."""
+        next evaluation or checkpoint step until its snapshot or checkpoint is out."""
         room = self.ctx.cfg.train.total_steps - self.env_steps
         for boundary in (self.next_snapshot, self.next_checkpoint):
             if boundary:
