@@ -8,7 +8,6 @@ Scalars are logged on the `env_step` timeline under a fixed set of entity paths 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -61,9 +60,6 @@ def free_path(run_dir: Path, process: str) -> Path:
     return path
 
 
-FLUSH_EVERY_S = 2.0  # a process killed with -9 loses at most this much telemetry
-
-
 class Telemetry:
     """One process's rerun recording file; optionally also streamed to a live viewer."""
 
@@ -79,7 +75,6 @@ class Telemetry:
         self.rec.set_sinks(*sinks)
         if send_blueprint:
             self.rec.send_blueprint(blueprint())
-        self.flushed = time.monotonic()
 
     def scalars(self, env_step: int, values: dict[str, float]) -> None:
         """Log each `entity: value` at `env_step`; non-finite values are skipped."""
@@ -87,10 +82,6 @@ class Telemetry:
         for entity, value in values.items():
             if value is not None and math.isfinite(value):
                 self.rec.log(entity, rr.Scalars(float(value)))
-        now = time.monotonic()
-        if now - self.flushed > FLUSH_EVERY_S:
-            self.rec.flush(timeout_sec=0.0)  # start writing what is batched, without waiting
-            self.flushed = now
 
     def close(self) -> None:
         self.rec.flush()
