@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from services.cluster.__main__ import pid_alive
+from tests.conftest import cluster_up_argv
 
 pytestmark = pytest.mark.slow
 
@@ -26,13 +27,7 @@ class Launch:
 
     def __init__(self, runs: Path, run_id: str, port: int, steps: int, *sets: str):
         self.run_dir, self.port, self.lines = runs / run_id, port, []
-        argv = [sys.executable, "-m", "services.cluster", "up", "--method", "bagsac", "--level",
-                "moderate", "--env", "highway-fast-v0", "--seed", "5", "--steps", str(steps),
-                "--run-id", run_id, "--runs-dir", str(runs), "--port", str(port), "--refresh", "0.5",
-                "--set", "sac.learning_starts=64", "--set", "sac.batch_size=64",
-                "--set", "ensemble.batch_size=64", "--set", "sac.hidden_size=32",
-                "--set", "guidance.warmup_steps=100", "--set", "train.eval_episodes=0",
-                "--set", 'env.highway_config={"duration": 8}']
+        argv = cluster_up_argv(runs, run_id, port, steps, seed=5, refresh=0.5)
         for item in sets:
             argv += ["--set", item]
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

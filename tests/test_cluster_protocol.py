@@ -19,6 +19,7 @@ from common.keys import Keys
 from common.metrics import read_metrics
 from services.cluster.__main__ import service_commands, stop_processes
 from services.serial.trainer import SerialTrainer
+from tests.conftest import cluster_up_argv
 
 pytestmark = pytest.mark.slow
 
@@ -90,13 +91,7 @@ def test_a_slow_eval_actor_scores_exactly_the_weights_of_each_eval_step(tmp_path
 
 def launch(runs: Path, run_id: str, port: int, steps: int) -> tuple[subprocess.CompletedProcess, dict]:
     """A cluster run via `services.cluster up`, recording each actor's first transition batch."""
-    argv = [sys.executable, "-m", "services.cluster", "up", "--method", "bagsac", "--level",
-            "moderate", "--env", "highway-fast-v0", "--seed", "11", "--steps", str(steps),
-            "--run-id", run_id, "--runs-dir", str(runs), "--port", str(port), "--refresh", "1",
-            "--set", "sac.learning_starts=64", "--set", "sac.batch_size=64",
-            "--set", "ensemble.batch_size=64", "--set", "sac.hidden_size=32",
-            "--set", "guidance.warmup_steps=100", "--set", "train.eval_episodes=0",
-            "--set", 'env.highway_config={"duration": 8}']
+    argv = cluster_up_argv(runs, run_id, port, steps, seed=11, refresh=1)
     launcher = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     first: dict[str, bytes] = {}
 
