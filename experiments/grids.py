@@ -23,7 +23,7 @@ PAPER_ENV = "highway-v0"
 OVERRIDE_TAGS = {
     "ensemble.num_members": "N", "pomdp.history_length": "K", "guidance.warmup_steps": "W",
     "guidance.lambda_max": "lmax", "pomdp.occlusion_mode": "occ", "pomdp.mean_burst_length": "L",
-    "train.eval_every": "ev", "train.eval_episodes": "ep",
+    "train.eval_every": "ev", "train.eval_episodes": "ep", "env.normalize": "norm",
 }
 
 
@@ -95,8 +95,11 @@ def _grids() -> dict[str, list[RunSpec]]:
         "ablation-occlusion": cross(("bagsac", "bagsac-state", "linear"), severe, (42,),
                                     [[], [("pomdp.occlusion_mode", "markov"),
                                           ("pomdp.mean_burst_length", 5.0)]]),
+        # The paper's "raw (unnormalized) kinematics features" read as `normalize: false`.
+        "normalize": cross(("bagsac", "bagsac-state"), severe, (42,), [[("env.normalize", False)]]),
         # obs vs state ensemble target, every level (the paper's proposed fix)
         "target": cross(("bagsac", "bagsac-state"), PAPER_LEVELS, PAPER_SEEDS),
+        "target-severe": cross(("bagsac", "bagsac-state"), severe, PAPER_SEEDS),
         # Small enough for this machine, in minutes: the fast env, short runs, 2 eval episodes.
         "smoke": cross(("sac", "bagsac", "bagsac-state"), ("mild",), (42,),
                        [[("train.eval_every", 500), ("train.eval_episodes", 2)]],
