@@ -215,7 +215,6 @@ class GSACLearner:
         """
         metrics: dict[str, torch.Tensor] = {}
         terms: list[torch.Tensor] = []
-        c_action, c_logp, c_mean = None, None, None
         if self.guided:
             # Guiding actor: max-entropy objective on the full state (Eq. 2). The critic scores
             # both actors' actions in one pass over the stacked batch.
