@@ -1,46 +1,56 @@
-"""Zenoh plumbing shared by the services: sessions, validated inboxes, liveliness, status and
-control. Subscriber callbacks only queue raw bytes; each service decodes on its own thread.
+"""Zenoh plumbing shared by the services: client sessions with credentials, bounded validated
+inboxes, liveliness, status and control. Inboxes are zenoh channels; each service decodes on its
+own thread, and takes a sender's identity from the key, never from the payload.
 """
 
 from __future__ import annotations
 
 import json
-import queue
 import sys
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from typing import Any, Callable
 
-import msgpack
 import zenoh
 
 from common import wire
 from common.keys import Keys
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+REFUSED = "authentication/TLS refused or router down"  # zenoh says the same for both
+MAX_DROP_BUCKETS = 32  # distinct keys counted apart; the rest share one bucket
+OTHER_KEYS = "other"
+UNKNOWN_SENDER = "unknown-sender"
+LOG_BURST, LOG_WINDOW_S = 10, 60.0  # at most LOG_BURST drop notices per window
 
 
-def client_config(endpoints: list[str]) -> zenoh.Config:
-    """A client session connecting only to the given routers, multicast scouting off."""
+def client_config(endpoints: list[str], settings: dict[str, Any] | None = None) -> zenoh.Config:
+    """A client session connecting only to the given routers, multicast scouting off, with
+    `settings` (zenoh config path -> value: a credentials file's content) applied."""
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps(endpoints))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    for path, value in (settings or {}).items():
+        conf.insert_json5(path, json.dumps(value))
     return conf
 
 
-def open_session(endpoints: list[str], timeout_s: float = 30.0) -> zenoh.Session:
-    """Open a client session, retrying until a router answers; says what it waits for."""
+def open_session(endpoints: list[str], settings: dict[str, Any] | None = None,
+                 timeout_s: float = 30.0, router_log: str = "the router's log") -> zenoh.Session:
+    """Open a client session, retrying until a router lets it in; says what it waits for and,
+    at the timeout, exits with one line naming the router log to look at."""
     deadline = time.monotonic() + timeout_s
     warned = False
     while True:
         try:
-            return zenoh.open(client_config(endpoints))
-        except zenoh.ZError as exc:
+            return zenoh.open(client_config(endpoints, settings))
+        except zenoh.ZError:
             if time.monotonic() > deadline:
-                raise SystemExit(f"no zenoh router at {', '.join(endpoints)} after {timeout_s:.0f}s: "
-                                 f"{exc}") from None
+                raise SystemExit(f"cannot join the zenoh router at {', '.join(endpoints)} after "
+                                 f"{timeout_s:.0f}s: {REFUSED} (see {router_log})") from None
             if not warned:
                 print(f"waiting for a zenoh router at {', '.join(endpoints)} ...", file=sys.stderr,
                       flush=True)
@@ -49,33 +59,35 @@ def open_session(endpoints: list[str], timeout_s: float = 30.0) -> zenoh.Session
 
 
 class DropLog:
-    """Counts rejected payloads per sender and prints the first reason for each sender once."""
+    """Counts rejected payloads per key (at most MAX_DROP_BUCKETS keys, then one bucket) and
+    prints the first reason for each, at most LOG_BURST lines per LOG_WINDOW_S."""
 
-    def __init__(self, service: str):
-        self.service = service
+    def __init__(self, service: str, prefix: str = ""):
+        self.service, self.prefix = service, prefix
         self.counts: Counter[str] = Counter()
+        self._printed: deque[float] = deque()
 
-    def drop(self, sender: str, key: str, reason: str) -> None:
-        self.counts[sender] += 1
-        if self.counts[sender] == 1:
-            print(f"[{self.service}] dropped a payload from {sender} on {key}: {reason} "
-                  "(further drops from this sender are counted, not printed)",
-                  file=sys.stderr, flush=True)
+    def drop(self, key: str, reason: str, bucket: str | None = None) -> None:
+        label = bucket or key.removeprefix(self.prefix)
+        if label not in self.counts and len(self.counts) >= MAX_DROP_BUCKETS:
+            label = OTHER_KEYS
+        self.counts[label] += 1
+        if self.counts[label] == 1 and self._may_print():
+            print(f"[{self.service}] dropped a payload on {key}: {reason} (further drops in "
+                  f"{label!r} are counted, not printed)", file=sys.stderr, flush=True)
+
+    def _may_print(self) -> bool:
+        now = time.monotonic()
+        while self._printed and now - self._printed[0] > LOG_WINDOW_S:
+            self._printed.popleft()
+        if len(self._printed) >= LOG_BURST:
+            return False
+        self._printed.append(now)
+        return True
 
     @property
     def total(self) -> int:
         return sum(self.counts.values())
-
-
-def sender_of(payload: bytes, key: str) -> str:
-    """Best-effort sender label of a payload (its `sender` field, else the key)."""
-    try:
-        raw = msgpack.unpackb(payload, raw=False)
-        if isinstance(raw, dict) and isinstance(raw.get("sender"), str):
-            return raw["sender"]
-    except Exception:
-        pass
-    return f"?@{key}"
 
 
 class AliveSet:
@@ -108,7 +120,7 @@ class Node:
         self.session, self.keys = session, keys
         self.service, self.instance = service, instance
         self.name = f"{service}-{instance}"
-        self.drops = DropLog(self.name)
+        self.drops = DropLog(self.name, f"{keys.prefix}/")
         self.stop = threading.Event()
         self.stop_reason = ""
         self._status = status
@@ -138,16 +150,17 @@ class Node:
         try:
             msg = wire.decode(payload, wire.CONTROL)
         except wire.WireError as exc:
-            self.drops.drop(sender_of(payload, str(sample.key_expr)), str(sample.key_expr), str(exc))
+            self.drops.drop(str(sample.key_expr), str(exc))
             return
         if msg.scalars["command"] == "stop":
             self.stop_reason = f"stop from {msg.sender}: {msg.scalars['reason']}"
             self.stop.set()
 
-    def inbox(self, key: str, schema: wire.Schema, latest_only: bool = False) -> "Inbox":
-        """Subscribe `key`; decoded, validated messages are read with `Inbox.drain()`."""
-        box = Inbox(self, schema, latest_only)
-        box.subscriber = self.session.declare_subscriber(key, box.on_sample)
+    def inbox(self, key: str, schema: wire.Schema, capacity: int, latest_only: bool = False,
+              senders: set[str] | None = None) -> "Inbox":
+        """Subscribe `key` into a bounded queue; decoded, validated messages are read with
+        `Inbox.drain()`. `senders`: the only last key segments accepted (e.g. actor names)."""
+        box = Inbox(self, key, schema, capacity, latest_only, senders)
         self._declared.append(box.subscriber)
         return box
 
@@ -172,15 +185,16 @@ class Node:
 
 
 class Inbox:
-    """Raw payloads queued by zenoh's thread, decoded and validated by the service's thread."""
+    """A subscription into zenoh's bounded queue: a FifoChannel (full: zenoh holds back further
+    samples, the publisher's back-pressure) or, `latest_only`, a RingChannel (full: the oldest
+    goes). The service's thread decodes and validates; the sender is the key's last segment."""
 
-    def __init__(self, node: Node, schema: wire.Schema, latest_only: bool):
-        self.node, self.schema, self.latest_only = node, schema, latest_only
-        self.queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-        self.subscriber: Any = None
-
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        self.queue.put((str(sample.key_expr), sample.payload.to_bytes()))
+    def __init__(self, node: Node, key: str, schema: wire.Schema, capacity: int,
+                 latest_only: bool, senders: set[str] | None):
+        self.node, self.schema, self.latest_only, self.senders = node, schema, latest_only, senders
+        handler = (zenoh.handlers.RingChannel(capacity) if latest_only
+                   else zenoh.handlers.FifoChannel(capacity))
+        self.subscriber = node.session.declare_subscriber(key, handler)
 
     def close(self) -> None:
         """Stop receiving (the service needs no more of this key)."""
@@ -193,12 +207,19 @@ class Inbox:
         """Valid messages received since the last call (only the newest if `latest_only`)."""
         out: list[wire.Message] = []
         while limit is None or len(out) < limit:
-            try:
-                key, payload = self.queue.get_nowait()
-            except queue.Empty:
+            sample = self.subscriber.try_recv()
+            if sample is None:
                 break
+            key = str(sample.key_expr)
+            origin = key.rsplit("/", 1)[-1]
+            if self.senders is not None and origin not in self.senders:
+                self.node.drops.drop(key, "not a sender of this run", UNKNOWN_SENDER)
+                continue
             try:
-                out.append(wire.decode(payload, self.schema))
+                message = wire.decode(sample.payload.to_bytes(), self.schema)
             except wire.WireError as exc:
-                self.node.drops.drop(sender_of(payload, key), key, str(exc))
+                self.node.drops.drop(key, str(exc))
+                continue
+            message.origin = origin
+            out.append(message)
         return out[-1:] if self.latest_only else out

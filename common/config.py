@@ -152,6 +152,12 @@ class ClusterConfig:
     max_lambda_lag: int = 64
     stall_timeout_s: float = 300.0  # the run fails when no env step or update happens this long
     lambda_timeout_s: float = 60.0  # ... or when lambda_t stops arriving while expected
+    # `make up`'s router admits only the run's services (random usrpwd credentials per run) and
+    # lets each do only its own part (access control); false: an open router, for debugging
+    secure: bool = True
+    # no actor may supply more than actor_share x total_steps / actors of the run's steps
+    actor_share: float = 1.5
+    inbox_capacity: int = 1024  # messages a subscription queues before zenoh holds back more
 
 
 @dataclass
@@ -452,9 +458,12 @@ def validate(cfg: RunConfig) -> None:
     _require(tr.checkpoint_every >= 0, "train.checkpoint_every", "must be >= 0 (0: no checkpoints)")
     _require(isinstance(tr.seed, int) and tr.seed >= 0, "train.seed", "must be an integer >= 0")
     cl = cfg.cluster
-    for name in ("actors", "envs_per_actor", "publish_every", "weights_every", "actor_lead"):
+    for name in ("actors", "envs_per_actor", "publish_every", "weights_every", "actor_lead",
+                 "inbox_capacity"):
         _require(getattr(cl, name) >= 1, f"cluster.{name}", f"must be >= 1, got {getattr(cl, name)!r}")
     _positive(cl.progress_every_s, "cluster.progress_every_s")
+    _require(cl.actor_share >= 1.0 and math.isfinite(cl.actor_share), "cluster.actor_share",
+             f"must be >= 1 (1: an equal share each), got {cl.actor_share!r}")
     _positive(cl.stall_timeout_s, "cluster.stall_timeout_s")
     _positive(cl.lambda_timeout_s, "cluster.lambda_timeout_s")
     _require(cl.max_lambda_lag >= 0, "cluster.max_lambda_lag", f"must be >= 0, got {cl.max_lambda_lag!r}")

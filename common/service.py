@@ -14,7 +14,7 @@ from typing import Any, Callable
 
 import torch
 
-from common import checkpoint, rundir, wire
+from common import checkpoint, credentials, rundir, wire
 from common.acting import ActingPolicy
 from common.bus import DEFAULT_ENDPOINT, Node, open_session
 from common.cli import add_config_arguments, parse_config
@@ -31,6 +31,9 @@ def service_parser(prog: str, description: str) -> argparse.ArgumentParser:
     add_config_arguments(parser)
     parser.add_argument("--connect", action="append", metavar="ENDPOINT",
                         help=f"zenoh router endpoint(s) (default {DEFAULT_ENDPOINT})")
+    parser.add_argument("--credentials", type=Path, metavar="FILE",
+                        help="this service's zenoh credentials (JSON of zenoh config settings: "
+                             "usrpwd user and password, or TLS certificates); none: an open router")
     parser.add_argument("--instance", default="0", help="instance id within the service")
     parser.add_argument("--live", metavar="URL", help="also stream telemetry to a rerun viewer")
     parser.add_argument("--resume", action="store_true",
@@ -103,13 +106,16 @@ class ServiceContext:
         self.service, self.instance = service, self.args.instance
         self.name = f"{service}-{self.instance}"
         self.keys = Keys(cfg.run_id)
-        self.session = open_session(self.args.connect or [DEFAULT_ENDPOINT])
+        self.run_dir = Path(cfg.runs_dir) / cfg.run_id
+        settings = credentials.load(self.args.credentials) if self.args.credentials else None
+        self.session = open_session(self.args.connect or [DEFAULT_ENDPOINT], settings,
+                                    router_log=f"{self.run_dir / 'logs' / 'router.log'} under "
+                                               "make up, else the router's own log")
         refuse_if_config_differs(self.session, self.keys, cfg, self.name)
         self.schemas = wire.Schemas(cfg, weight_shapes(cfg))
         self._status = status
         self.started = time.monotonic()
         self.node = Node(self.session, self.keys, service, self.instance, self.status)
-        self.run_dir = Path(cfg.runs_dir) / cfg.run_id
         self.telemetry = Telemetry(self.run_dir, self.name, cfg.run_id, send_blueprint,
                                    live_url=self.args.live)
         for sig in (signal.SIGTERM, signal.SIGINT):

@@ -5,7 +5,9 @@
      "arrays": {"history": {"dtype": "<f4", "shape": [B, 75], "data": <bytes>}, ...}}
 
 `decode` validates everything against the run's config (schema, version, fields, dtypes,
-shapes, finite values, size cap) and raises WireError with a one-line reason.
+shapes, at least one row, finite values within the env's and the method's bounds, size cap) and
+raises WireError with a one-line reason. The `sender` field is a label only: who sent a message
+is what its key says (common.bus.Inbox).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from common.bounds import lambda_range, observation_bound, reward_range, state_bound
 from common.config import ACTION_DIM, RunConfig
 
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
@@ -31,6 +34,7 @@ class WireError(ValueError):
 class ArraySpec:
     dtype: str  # numpy dtype string, little-endian, e.g. "<f4"
     shape: tuple[int | str, ...]
+    bounds: tuple[float, float] | None = None  # every element within [low, high]
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,7 @@ class Schema:
     version: int
     scalars: dict[str, type | tuple[type, ...]] = field(default_factory=dict)
     arrays: dict[str, ArraySpec] = field(default_factory=dict)
+    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)  # numeric scalars
 
     def __post_init__(self) -> None:
         reserved = {"schema", "version", "arrays"} & set(self.scalars)
@@ -66,6 +71,7 @@ class Message:
     schema: str
     scalars: dict[str, Any]
     arrays: dict[str, np.ndarray]
+    origin: str = ""  # the sender, from the key it came on (set by the inbox)
 
     @property
     def sender(self) -> str:
@@ -84,6 +90,8 @@ def _decode_array(name: str, raw: Any, spec: ArraySpec, batch: list[int | None])
         raise WireError(f"array {name}: shape {shape}, expected {list(spec.shape)}")
     for got, want in zip(shape, spec.shape):
         if want == BATCH:
+            if got == 0:
+                raise WireError(f"array {name}: a batch of zero rows")
             if batch[0] is None:
                 batch[0] = got
             if got != batch[0]:
@@ -97,6 +105,10 @@ def _decode_array(name: str, raw: Any, spec: ArraySpec, batch: list[int | None])
     array = np.frombuffer(data, dtype=dtype).reshape(shape)
     if dtype.kind == "f" and not np.isfinite(array).all():
         raise WireError(f"array {name}: non-finite values")
+    if spec.bounds is not None and array.size and (
+            array.min() < spec.bounds[0] or array.max() > spec.bounds[1]):
+        raise WireError(f"array {name}: values in [{array.min():.4g}, {array.max():.4g}], "
+                        f"outside [{spec.bounds[0]:.4g}, {spec.bounds[1]:.4g}]")
     return array
 
 
@@ -129,6 +141,9 @@ def decode(payload: bytes, schema: Schema, max_bytes: int = MAX_PAYLOAD_BYTES) -
                 isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool)
                 for k, v in value.items()):
             raise WireError(f"field {name!r}: expected a map of names to integers")
+        low, high = schema.ranges.get(name, (-math.inf, math.inf))
+        if isinstance(value, (int, float)) and not low <= value <= high:
+            raise WireError(f"field {name!r}: {value!r} outside [{low:.4g}, {high:.4g}]")
         scalars[name] = value
     unknown = set(raw) - set(schema.scalars) - {"schema", "version", "arrays"}
     if unknown:
@@ -148,37 +163,49 @@ CONTROL = Schema("bagsac.control", 1, {"sender": str, "command": str, "reason": 
 
 
 class Schemas:
-    """Every schema of a run, with shapes resolved from its config."""
+    """Every schema of a run, with shapes and value bounds resolved from its config."""
 
     def __init__(self, cfg: RunConfig, weight_shapes: dict[str, tuple[int, ...]]):
-        s, h = cfg.env.state_dim, cfg.history_dim
+        s, h, total = cfg.env.state_dim, cfg.history_dim, cfg.train.total_steps
+        obs, state = observation_bound(cfg.env, cfg.pomdp), state_bound(cfg.env)
+        lam, count, step = lambda_range(cfg.guidance), (0, math.inf), (0, total)
         columns = {
-            "history": ArraySpec("<f4", (BATCH, h)), "action": ArraySpec("<f4", (BATCH, ACTION_DIM)),
-            "reward": ArraySpec("<f4", (BATCH,)), "terminal": ArraySpec("<f4", (BATCH,)),
-            "next_history": ArraySpec("<f4", (BATCH, h)),
-            "policy_version": ArraySpec("<i8", (BATCH,)),
-            "guided_step": ArraySpec("|u1", (BATCH,)),  # 1: the guiding actor acted
+            "history": ArraySpec("<f4", (BATCH, h), (-obs, obs)),
+            "action": ArraySpec("<f4", (BATCH, ACTION_DIM), (-1.0, 1.0)),
+            "reward": ArraySpec("<f4", (BATCH,), reward_range(cfg.env)),
+            "terminal": ArraySpec("<f4", (BATCH,), (0.0, 1.0)),
+            "next_history": ArraySpec("<f4", (BATCH, h), (-obs, obs)),
+            "policy_version": ArraySpec("<i8", (BATCH,), count),  # and <= the learner's updates
+            "guided_step": ArraySpec("|u1", (BATCH,), (0, 1)),  # 1: the guiding actor acted
         }
         if cfg.sac.guided:
-            columns.update(state=ArraySpec("<f4", (BATCH, s)), next_state=ArraySpec("<f4", (BATCH, s)))
-        self.transitions = Schema("bagsac.transitions", 1, {"sender": str, "seq": int}, columns)
+            columns.update(state=ArraySpec("<f4", (BATCH, s), (-state, state)),
+                           next_state=ArraySpec("<f4", (BATCH, s), (-state, state)))
+        self.transitions = Schema("bagsac.transitions", 1, {"sender": str, "seq": int}, columns,
+                                  {"seq": count})
         self.episode = Schema("bagsac.episode", 1, {
             "sender": str, "env_step": int, "episode_return": NUMBER, "length": int,
-            "crashed": bool, "mean_speed": NUMBER, "mean_abs_jerk": NUMBER, "policy_version": int})
+            "crashed": bool, "mean_speed": NUMBER, "mean_abs_jerk": NUMBER, "policy_version": int},
+            ranges={"env_step": count, "length": (1, math.inf), "policy_version": count})
         self.weights = Schema("bagsac.weights", 1, {"sender": str, "policy_version": int,
                                                      "env_step": int},
-                              {k: ArraySpec("<f4", v) for k, v in weight_shapes.items()})
+                              {k: ArraySpec("<f4", v) for k, v in weight_shapes.items()},
+                              {"policy_version": count, "env_step": step})
         self.lam = Schema("bagsac.lambda", 1, {
             "sender": str, "env_step": int, "lambda": NUMBER, "u": (int, float, type(None)),
             "u_lo": (int, float, type(None)), "u_hi": (int, float, type(None)),
-            "calibrated": bool})
+            "calibrated": bool},
+            ranges={"env_step": step, "lambda": lam, "u": count, "u_lo": count, "u_hi": count})
         self.progress = Schema("bagsac.progress", 1, {
             "sender": str, "env_step": int, "updates": int, "policy_version": int, "lambda": NUMBER,
             "updates_per_s": NUMBER, "env_steps_per_s": NUMBER, "done": bool,
-            "inserted": dict})  # inserted: transitions taken into replay, per actor id
+            "inserted": dict},  # inserted: transitions taken into replay, per actor id
+            ranges={"env_step": step, "updates": count, "policy_version": count, "lambda": lam})
         self.eval = Schema("bagsac.eval", 1, {
             "sender": str, "env_step": int, "mean_return": NUMBER, "std_return": NUMBER,
             "collision_rate": NUMBER, "mean_speed": NUMBER, "mean_length": NUMBER,
             "mean_abs_jerk": NUMBER, "policy_version": int, "seconds": NUMBER},
-            {"returns": ArraySpec("<f8", (BATCH,))})
+            {"returns": ArraySpec("<f8", (BATCH,))},
+            {"env_step": step, "collision_rate": (0.0, 1.0), "policy_version": count,
+             "seconds": count})
         self.control = CONTROL

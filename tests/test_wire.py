@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from common import wire
-from common.bus import DropLog, sender_of
+from common.bus import DropLog
 from common.config import preset
 from common.service import weight_shapes
 
@@ -21,9 +21,9 @@ def schemas():
 def transitions(n=4, seed=0):
     rng = np.random.default_rng(seed)
     return {
-        "history": rng.normal(size=(n, 75)), "action": rng.uniform(-1, 1, (n, 2)),
-        "reward": rng.random(n), "terminal": np.zeros(n), "next_history": rng.normal(size=(n, 75)),
-        "state": rng.normal(size=(n, 25)), "next_state": rng.normal(size=(n, 25)),
+        "history": rng.uniform(-1, 1, (n, 75)), "action": rng.uniform(-1, 1, (n, 2)),
+        "reward": rng.random(n), "terminal": np.zeros(n), "next_history": rng.uniform(-1, 1, (n, 75)),
+        "state": rng.uniform(-1, 1, (n, 25)), "next_state": rng.uniform(-1, 1, (n, 25)),
         "policy_version": np.arange(n), "guided_step": np.array([1, 0] * (n // 2)),
     }
 
@@ -154,16 +154,11 @@ def test_reserved_field_names_are_refused():
         wire.Schema("x", 1, {"version": int})
 
 
-def test_drop_log_counts_per_sender_and_prints_once(capsys):
-    log = DropLog("learner-0")
+def test_drop_log_counts_per_key_and_prints_once(capsys):
+    log = DropLog("learner-0", "bagsac/r/")
     for _ in range(3):
-        log.drop("actor-9", "k", "bad shape")
-    log.drop("?@k2", "k2", "not msgpack")
-    assert log.counts == {"actor-9": 3, "?@k2": 1} and log.total == 4
+        log.drop("bagsac/r/transitions/actor-9", "bad shape")
+    log.drop("bagsac/r/lambda", "not msgpack")
+    assert log.counts == {"transitions/actor-9": 3, "lambda": 1} and log.total == 4
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 2 and "actor-9" in lines[0] and "bad shape" in lines[0]
-
-
-def test_sender_of_falls_back_to_the_key():
-    assert sender_of(msgpack.packb({"sender": "actor-3"}), "k") == "actor-3"
-    assert sender_of(b"\xc1", "bagsac/x/transitions/a") == "?@bagsac/x/transitions/a"
+    assert len(lines) == 2 and "transitions/actor-9" in lines[0] and "bad shape" in lines[0]

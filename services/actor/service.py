@@ -21,9 +21,12 @@ import numpy as np
 from common import builder
 from common.acting import EnvLoop, evaluate
 from common.bus import AliveSet
+from common.intake import actor_share
 from common.rate import UpdateRatio
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
 from common.telemetry import eval_entities
+
+LATEST = 2  # ring size of the latest-only inboxes (weights, progress)
 
 
 class ActorService:
@@ -45,16 +48,21 @@ class ActorService:
         if self.role == "train":
             index = int(ctx.instance) if ctx.instance.isdigit() else zlib.crc32(ctx.instance.encode()) % 997
             builder.seed_actor_noise(cfg, index)
-            self.weights = ctx.node.inbox(ctx.keys.weights, ctx.schemas.weights, latest_only=True)
-            self.progress_in = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress,
+            self.weights = ctx.node.inbox(ctx.keys.weights, ctx.schemas.weights, LATEST,
+                                          latest_only=True)
+            self.progress_in = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, LATEST,
                                               latest_only=True)
+            self.share = actor_share(cfg)
             self.alive = AliveSet(ctx.session, ctx.keys)
             self.loops = [EnvLoop(builder.make_actor_env(cfg, index, e), self.policy, cfg)
                           for e in range(cfg.cluster.envs_per_actor)]
             self.tx = ctx.node.publisher(ctx.keys.transitions(ctx.name), lossless=True)
             self.episode_tx = ctx.node.publisher(ctx.keys.episodes(ctx.name), lossless=True)
         else:
-            self.snapshots = ctx.node.inbox(ctx.keys.eval_snapshots, ctx.schemas.weights)
+            # every snapshot of the run fits: the learner's lossless puts never wait on this one
+            evals = cfg.train.total_steps // cfg.train.eval_every + 1
+            self.snapshots = ctx.node.inbox(ctx.keys.eval_snapshots, ctx.schemas.weights,
+                                            max(cfg.cluster.inbox_capacity, evals))
             self.eval_env = builder.make_eval_env(cfg)
             self.eval_tx = ctx.node.publisher(ctx.keys.eval, lossless=True)
         ctx.ready()
@@ -128,6 +136,10 @@ class ActorService:
                 notice = self._wait(missing, notice)
                 continue
             self.sending = True  # the run has what it needs; a restarted actor checks again
+            if self.sent >= self.share:
+                notice = self._wait(f"the run's end (this actor sent its share, {self.share} "
+                                    "steps)", notice)
+                continue
             if self._too_far_ahead():
                 notice = self._wait(f"the learner to catch up ({ctx.keys.progress})", notice)
                 continue

@@ -22,11 +22,14 @@ from typing import Any
 import zenoh
 
 from common import rundir, wire
-from common.bus import AliveSet, client_config, open_session
+from common.access import LAUNCHER
+from common.bus import REFUSED, AliveSet, client_config, open_session
 from common.cli import add_config_arguments, parse_config
 from common.config import ConfigError, RunConfig, from_dict
 from common.keys import Keys
 from common.procstat import CpuWindow
+from services.cluster import security
+from services.cluster.security import BusSecurity
 from services.cluster.supervisor import Supervisor, wait_all
 
 CURRENT = ".current"  # runs/.current holds the id of the newest cluster run
@@ -37,11 +40,13 @@ def run_dir_of(cfg: RunConfig) -> Path:
     return Path(cfg.runs_dir) / cfg.run_id
 
 
-def service_commands(cfg: RunConfig, config_path: Path, endpoint: str,
-                     live: str | None, resume: bool = False) -> dict[str, list[str]]:
-    """name -> argv of every service process of the run. The ensemble always resumes from its
-    checkpoint when there is one (a fresh run has none), so a restarted ensemble keeps its
-    models and calibration; the learner resumes when the run does."""
+def service_commands(cfg: RunConfig, config_path: Path, endpoint: str, live: str | None,
+                     resume: bool = False, bus: BusSecurity | None = None) -> dict[str, list[str]]:
+    """name -> argv of every service process of the run, each with only its own credentials.
+    The ensemble always resumes from its checkpoint when there is one (a fresh run has none),
+    so a restarted ensemble keeps its models and calibration; the learner resumes when the
+    run does."""
+    bus = bus or BusSecurity()
     py = [sys.executable, "-m"]
     common = ["--config", str(config_path), "--connect", endpoint] + (["--live", live] if live else [])
     commands = {"learner-0": py + ["services.learner"] + common + (["--resume"] if resume else [])}
@@ -51,7 +56,11 @@ def service_commands(cfg: RunConfig, config_path: Path, endpoint: str,
         commands[f"actor-{i}"] = py + ["services.actor", "--instance", str(i)] + common
     if cfg.cluster.eval_actor and cfg.train.eval_episodes:
         commands["actor-eval"] = py + ["services.actor", "--instance", "eval", "--role", "eval"] + common
-    return commands
+    return {name: argv + bus.flags(name) for name, argv in commands.items()}
+
+
+def router_command(endpoint: str, bus: BusSecurity) -> list[str]:
+    return [sys.executable, "-m", "services.router", "--listen", endpoint] + bus.router_flags
 
 
 class Monitor:
@@ -127,16 +136,18 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
     config_path.write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
     (Path(cfg.runs_dir) / CURRENT).write_text(cfg.run_id + "\n")
     endpoint = f"tcp/127.0.0.1:{args.port}"
+    bus = security.prepare(run_dir, cfg)
     children = Supervisor(run_dir / "logs", lambda name: name.startswith(RESTARTABLE))
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _raise_interrupted)
     session, interrupted, lost = None, None, []
     cpu = CpuWindow(children.procs)
     try:
-        children.start("router", [sys.executable, "-m", "services.router", "--listen", endpoint])
+        children.start("router", router_command(endpoint, bus))
         _write_pids(run_dir, children)
-        session = open_session([endpoint], timeout_s=30.0)
-        commands = service_commands(cfg, config_path, endpoint, args.live, args.resume)
+        session = open_session([endpoint], bus.settings(LAUNCHER), timeout_s=30.0,
+                               router_log=str(run_dir / "logs" / "router.log"))
+        commands = service_commands(cfg, config_path, endpoint, args.live, args.resume, bus)
         for name, argv in commands.items():
             children.start(name, argv, append=args.resume)
         _write_pids(run_dir, children)
@@ -216,7 +227,7 @@ def _one_decimal(x: float | None) -> str:
 
 def send_stop(session: zenoh.Session, run_id: str, reason: str) -> None:
     session.put(Keys(run_id).control, wire.encode(
-        wire.CONTROL, {"sender": "cluster", "command": "stop", "reason": reason}, {}))
+        wire.CONTROL, {"sender": LAUNCHER, "command": "stop", "reason": reason}, {}))
 
 
 def stop_processes(session: zenoh.Session | None, cfg: RunConfig,
@@ -236,8 +247,9 @@ def stop_processes(session: zenoh.Session | None, cfg: RunConfig,
             proc.wait()
 
 
-def current_run(runs_dir: Path) -> tuple[RunConfig, dict[str, int]] | None:
-    """The config and process ids of the newest cluster run, or None (and say so)."""
+def current_run(runs_dir: Path) -> tuple[RunConfig, dict[str, int], dict | None] | None:
+    """The config, process ids and launcher credentials of the newest cluster run, or None
+    (and say so)."""
     marker = runs_dir / CURRENT
     if not marker.exists():
         print("no cluster run found")
@@ -245,7 +257,7 @@ def current_run(runs_dir: Path) -> tuple[RunConfig, dict[str, int]] | None:
     run_dir = runs_dir / marker.read_text().strip()
     cfg = from_dict(json.loads((run_dir / "config.json").read_text()))
     pids = json.loads((run_dir / "pids.json").read_text()) if (run_dir / "pids.json").exists() else {}
-    return cfg, pids
+    return cfg, pids, security.saved(run_dir, LAUNCHER)
 
 
 def pid_alive(pid: int) -> bool:
@@ -263,14 +275,14 @@ def down(args: argparse.Namespace) -> int:
     found = current_run(Path(args.runs_dir))
     if found is None:
         return 0
-    cfg, pids = found
+    cfg, pids, settings = found
     live = {n: pid for n, pid in pids.items() if pid_alive(pid)}
     if not live:
         print(f"run {cfg.run_id}: nothing running")
         return 0
     if "router" in live:
         try:
-            session = zenoh.open(_client(args.port))
+            session = zenoh.open(_client(args.port, settings))
             send_stop(session, cfg.run_id, "make down")
             session.close()
         except zenoh.ZError:
@@ -288,19 +300,19 @@ def down(args: argparse.Namespace) -> int:
     return 1 if left else 0
 
 
-def _client(port: int) -> zenoh.Config:
-    return client_config([f"tcp/127.0.0.1:{port}"])
+def _client(port: int, settings: dict | None) -> zenoh.Config:
+    return client_config([f"tcp/127.0.0.1:{port}"], settings)
 
 
 def status(args: argparse.Namespace) -> int:
     found = current_run(Path(args.runs_dir))
     if found is None:
         return 0
-    cfg, _ = found
+    cfg, _, settings = found
     try:
-        session = zenoh.open(_client(args.port))
+        session = zenoh.open(_client(args.port, settings))
     except zenoh.ZError:
-        print(f"run {cfg.run_id}: no router on port {args.port} (not running)")
+        print(f"run {cfg.run_id}: no router on port {args.port} ({REFUSED})")
         return 1
     replies = [json.loads(r.ok.payload.to_bytes()) for r in
                session.get(Keys(cfg.run_id).all_status, timeout=2.0) if r.ok is not None]

@@ -13,6 +13,7 @@ import time
 from typing import Any
 
 from common import builder, checkpoint
+from common.intake import Intake, actor_names
 from common.service import WAIT_NOTICE_S, ServiceContext
 from common.telemetry import log10_or_nan
 
@@ -31,13 +32,17 @@ class EnsembleService:
         saved = ctx.saved_state()
         if saved:
             self._restore(saved)
-        self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions)
-        self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress)
+        capacity = cfg.cluster.inbox_capacity
+        self.intake = Intake(cfg)
+        self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions,
+                                          capacity, senders=actor_names(cfg))
+        self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, capacity)
         self.lambda_tx = ctx.node.publisher(ctx.keys.lam)
         ctx.ready()
 
     def counters(self) -> dict[str, Any]:
-        return {"env_steps": self.env_step, "updates": self.ensemble.updates, **self.last}
+        return {"env_steps": self.env_step, "updates": self.ensemble.updates,
+                "over_share": dict(self.intake.over_share), **self.last}
 
     def _score(self, arrays: dict[str, Any]) -> None:
         ctx, cfg = self.ctx, self.ctx.cfg
@@ -110,7 +115,9 @@ class EnsembleService:
                     continue
                 messages = self.transitions.drain(limit=4)
                 for msg in messages:
-                    self._score(msg.arrays)
+                    arrays = self.intake.take(msg)
+                    if arrays is not None:
+                        self._score(arrays)
                 if not messages and self.env_step == 0:
                     notice = self._idle(notice, f"transitions on {ctx.keys.all_transitions}")
                 elif not messages:

@@ -29,6 +29,7 @@ from common.acting import ActingPolicy
 from common.bus import AliveSet
 from common.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
 from common.gsac import to_tensors
+from common.intake import Intake, actor_names, check_versions
 from common.rate import UpdateRatio
 from common.service import WAIT_NOTICE_S, ServiceContext, policy_state
 from common.telemetry import update_entities
@@ -82,11 +83,14 @@ class LearnerService:
                                  expects_lambda=cfg.ensemble.enabled)
         self.lambda_from_ensemble = self.schedule.needs_disagreement
         self.lam = cfg.guidance.lambda_max if self.lambda_from_ensemble else self.schedule(0)
-        keys, schemas = ctx.keys, ctx.schemas
-        self.transitions = ctx.node.inbox(keys.all_transitions, schemas.transitions)
-        self.lambdas = ctx.node.inbox(keys.lam, schemas.lam)
-        self.episodes = ctx.node.inbox(keys.all_episodes, schemas.episode)
-        self.evals = ctx.node.inbox(keys.eval, schemas.eval)
+        keys, schemas, capacity = ctx.keys, ctx.schemas, cfg.cluster.inbox_capacity
+        self.intake = Intake(cfg)
+        self.transitions = ctx.node.inbox(keys.all_transitions, schemas.transitions, capacity,
+                                          senders=actor_names(cfg))
+        self.lambdas = ctx.node.inbox(keys.lam, schemas.lam, capacity)
+        self.episodes = ctx.node.inbox(keys.all_episodes, schemas.episode, capacity,
+                                       senders=actor_names(cfg))
+        self.evals = ctx.node.inbox(keys.eval, schemas.eval, capacity)
         self.weights_tx = ctx.node.publisher(keys.weights)
         self.snapshot_tx = ctx.node.publisher(keys.eval_snapshots, lossless=True)
         self.progress_tx = ctx.node.publisher(keys.progress)
@@ -117,6 +121,7 @@ class LearnerService:
     def counters(self) -> dict[str, Any]:
         return {"env_steps": self.env_steps, "updates": self.learner.updates,
                 "inserted": dict(self.inserted), "surplus_dropped": self.surplus,
+                "over_share": dict(self.intake.over_share),
                 "lambda": self.lam, "lambda_messages": self.lambda_messages,
                 "lambda_lag": self.lambda_lag.report(), "initial_weights": self.initial_weights,
                 "policy_lag": self.lag_sum / max(self.lag_count, 1),
@@ -161,8 +166,15 @@ class LearnerService:
             self.lag_count += n
 
     def _ingest(self) -> None:
+        keys = self.ctx.keys
         for msg in self.transitions.drain():
-            self.pending.append((msg.sender, msg.arrays))
+            try:
+                arrays = self.intake.take(msg, self.learner.updates)
+            except wire.WireError as exc:
+                self.ctx.node.drops.drop(keys.transitions(msg.origin), str(exc))
+                continue
+            if arrays is not None:
+                self.pending.append((msg.origin, arrays))
         self._insert()
         for msg in self.lambdas.drain():
             self.lambda_messages += 1
@@ -174,6 +186,11 @@ class LearnerService:
                 self.calibration = {k: msg.scalars[k] for k in ("u_lo", "u_hi")
                                     if msg.scalars[k] is not None}
         for msg in self.episodes.drain():
+            try:
+                check_versions(msg.scalars["policy_version"], self.learner.updates)
+            except wire.WireError as exc:
+                self.ctx.node.drops.drop(keys.episodes(msg.origin), str(exc))
+                continue
             fields = {k: v for k, v in msg.scalars.items() if k not in ("env_step",)}
             self.metrics.write("episode", msg.scalars["env_step"], **fields)
         for msg in self.evals.drain():
@@ -270,6 +287,7 @@ class LearnerService:
         self.learner.load_state_dict(state["learner"])
         self.replay.load_state_dict(state["replay"])
         self.inserted = Counter(state["inserted"])
+        self.intake.received = Counter(state["inserted"])
         self.surplus, (self.lag_sum, self.lag_count) = state["surplus"], state["lag"]
         self.lam, self.u, self.calibration = state["lam"], state["u"], state["calibration"]
         self.lambda_messages, self.lambda_step = state["lambda_messages"], state["lambda_step"]
@@ -407,6 +425,7 @@ class LearnerService:
                    "checkpoint_seconds": max(self.checkpoint_seconds, default=None),
                    "learner_idle_fraction": self.idle_s / training,
                    "dropped_payloads": dict(ctx.node.drops.counts),
+                   "over_share": dict(self.intake.over_share),
                    "surplus_transitions": self.surplus, "run_dir": str(ctx.run_dir)}
         self.metrics.write("summary", self.env_steps, **summary)
         (ctx.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

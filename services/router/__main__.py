@@ -1,7 +1,10 @@
-"""`python -m services.router [--config deploy/zenoh-router.json5] [--listen ENDPOINT]`.
+"""`python -m services.router [--config deploy/zenoh-router.json5] [--listen ENDPOINT]
+[--users DICTIONARY --access-control RULES.json]`.
 
-Runs zenoh's own router (mode "router") inside this process until SIGTERM / SIGINT. Across
-machines, run the same config with `zenohd -c deploy/zenoh-router.json5` or this module.
+Runs zenoh's own router (mode "router") inside this process until SIGTERM / SIGINT; `--users`
+(a usrpwd dictionary file) and `--access-control` (an `access_control` section) are how `make up`
+admits only the run's services. Across machines, run deploy/zenoh-router-tls.json5 (mutual TLS
+and access control) with this module or `zenohd -c`.
 """
 
 from __future__ import annotations
@@ -21,10 +24,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m services.router", description=__doc__)
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     parser.add_argument("--listen", action="append", help="override listen/endpoints")
+    parser.add_argument("--users", type=Path, help="usrpwd dictionary file (user:password lines)")
+    parser.add_argument("--access-control", type=Path, help="JSON of the access_control section")
     args = parser.parse_args()
     conf = zenoh.Config.from_file(str(args.config))
     if args.listen:
         conf.insert_json5("listen/endpoints", json.dumps(args.listen))
+    if args.users:
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(args.users)))
+    if args.access_control:
+        conf.insert_json5("access_control", args.access_control.read_text())
     session = zenoh.open(conf)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
