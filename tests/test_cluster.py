@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 import zenoh
 
+from common.access import LAUNCHER
 from common.bus import client_config
 from common.keys import Keys
 from common.metrics import read_metrics
+from services.cluster import security
 from services.cluster.__main__ import pid_alive
 from tests.conftest import read_rrd_scalars
 
@@ -32,14 +34,14 @@ def plain_array(a: np.ndarray) -> dict:
     return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
 
 
-def outsider_batch(n=8) -> bytes:
+def plain_batch(n=8, sender="actor-1", reward=0.5) -> bytes:
     rng = np.random.default_rng(0)
-    f4 = lambda *shape: rng.normal(size=shape).astype("<f4")  # noqa: E731
-    arrays = {"history": f4(n, 75), "action": np.clip(f4(n, 2), -1, 1), "reward": f4(n),
+    f4 = lambda *shape: rng.uniform(-1, 1, size=shape).astype("<f4")  # noqa: E731
+    arrays = {"history": f4(n, 75), "action": f4(n, 2), "reward": np.full(n, reward, "<f4"),
               "terminal": np.zeros(n, "<f4"), "next_history": f4(n, 75), "state": f4(n, 25),
               "next_state": f4(n, 25), "policy_version": np.zeros(n, "<i8"),
               "guided_step": np.zeros(n, "|u1")}
-    return msgpack.packb({"schema": "bagsac.transitions", "version": 1, "sender": "outsider",
+    return msgpack.packb({"schema": "bagsac.transitions", "version": 1, "sender": sender,
                           "seq": 0, "arrays": {k: plain_array(v) for k, v in arrays.items()}})
 
 
@@ -63,7 +65,8 @@ def cluster(tmp_path_factory):
             "--set", "train.eval_episodes=1", "--set", "sac.hidden_size=64",
             "--set", "env.highway_config={\"duration\": 6}"]
     launcher = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    session = wait_for(lambda: _try_open(), 60, "the router")
+    run_dir = runs / RUN
+    session = wait_for(lambda: _try_open(run_dir, LAUNCHER), 60, "the router")
     keys = Keys(RUN)
     expected = {"learner-0", "ensemble-0", "actor-0", "actor-1", "actor-eval"}
 
@@ -73,21 +76,27 @@ def cluster(tmp_path_factory):
         return expected <= names
     wait_for(alive, 90, "all services' liveliness tokens")
 
-    # Bad payloads on every key the services read, plus one valid outside batch.
-    bad = {keys.transitions("evil"): b"\x00not msgpack",
-           keys.transitions("evil-shape"): msgpack.packb({"schema": "bagsac.transitions",
-                                                          "version": 1, "sender": "evil-shape"}),
-           keys.lam: msgpack.packb({"schema": "bagsac.lambda", "version": 1, "sender": "evil-lam",
-                                    "env_step": 1, "lambda": float("nan"), "u": 1.0, "u_lo": None,
-                                    "u_hi": None, "calibrated": True}),
-           keys.weights: msgpack.packb({"schema": "bagsac.weights", "version": 1,
-                                        "sender": "evil-w", "policy_version": 10**9,
-                                        "env_step": 0, "arrays": {}}),
-           keys.progress: msgpack.packb({"schema": "bagsac.progress", "version": 7}),
-           keys.control: b"stop!"}
-    for key, payload in bad.items():
-        session.put(key, payload)
-    session.put(keys.transitions("outsider"), outsider_batch())
+    # Bad payloads under a service's own credentials on its own keys: dropped and counted.
+    lam = {"schema": "bagsac.lambda", "version": 1, "sender": "ensemble-0", "env_step": 1,
+           "u": 1.0, "u_lo": None, "u_hi": None, "calibrated": True}
+    actor0, ensemble = _try_open(run_dir, "actor-0"), _try_open(run_dir, "ensemble-0")
+    for payload in (b"\x00not msgpack", msgpack.packb({"schema": "bagsac.transitions", "version": 1}),
+                    plain_batch(reward=1e9), plain_batch(n=0)):
+        actor0.put(keys.transitions("actor-0"), payload)
+    for value in (float("nan"), 1e6):
+        ensemble.put(keys.lam, msgpack.packb({**lam, "lambda": value}))
+    # What only the learner or another actor may send: refused by the router.
+    forged = {keys.weights: msgpack.packb({"schema": "bagsac.weights", "version": 1,
+                                           "sender": "learner-0", "policy_version": 10**9,
+                                           "env_step": 0, "arrays": {}}),
+              keys.progress: msgpack.packb({"schema": "bagsac.progress", "version": 7}),
+              keys.control: msgpack.packb({"schema": "bagsac.control", "version": 1,
+                                           "sender": "learner-0", "command": "stop",
+                                           "reason": "forged"}),
+              keys.transitions("actor-1"): plain_batch(),
+              keys.transitions("outsider"): plain_batch(sender="actor-0")}
+    for key, payload in forged.items():
+        actor0.put(key, payload)
 
     def statuses():
         replies = [json.loads(r.ok.payload.to_bytes())
@@ -95,21 +104,32 @@ def cluster(tmp_path_factory):
         return {f"{b['service']}-{b['instance']}": b for b in replies}
     time.sleep(1.0)  # the bad payloads reach every service; train actors stop at the run's end
     status = statuses()
+    outsider_refused = _try_open(run_dir, None) is None
     conflicting = subprocess.run(
-        [sys.executable, "-m", "services.learner", "--config", str(runs / RUN / "config.json"),
-         "--instance", "9", "--connect", f"tcp/127.0.0.1:{PORT}",
-         "--set", "pomdp.history_length=2"], capture_output=True, text=True, timeout=120)
+        [sys.executable, "-m", "services.learner", "--config", str(run_dir / "config.json"),
+         "--instance", "9", "--connect", f"tcp/127.0.0.1:{PORT}", "--credentials",
+         str(run_dir / "secrets" / "learner-0.json"), "--set", "pomdp.history_length=2"],
+        capture_output=True, text=True, timeout=120)
     out, _ = launcher.communicate(timeout=600)
-    session.close()
-    return {"runs": runs, "run_dir": runs / RUN, "launcher": launcher, "output": out,
-            "status": status, "conflicting": conflicting}
+    for s in (session, actor0, ensemble):
+        s.close()
+    return {"runs": runs, "run_dir": run_dir, "launcher": launcher, "output": out,
+            "status": status, "conflicting": conflicting, "outsider_refused": outsider_refused}
 
 
-def _try_open():
+def _try_open(run_dir: Path, name: str | None):
+    """A session as `name`, with the run's credentials (None: with none)."""
     try:
-        return zenoh.open(client_config([f"tcp/127.0.0.1:{PORT}"]))
-    except zenoh.ZError:
+        settings = security.saved(run_dir, name) if name else None
+        if name and settings is None:
+            return None  # the launcher has not written them yet
+        return zenoh.open(client_config([f"tcp/127.0.0.1:{PORT}"], settings))
+    except (zenoh.ZError, SystemExit):
         return None
+
+
+def test_a_client_without_credentials_is_refused(cluster):
+    assert cluster["outsider_refused"]
 
 
 def test_the_run_completes_and_reports(cluster):
@@ -132,10 +152,9 @@ def test_the_summary_holds_every_process_cpu_share(cluster):
     assert "CPU (cores busy while training" in cluster["output"]
 
 
-def test_transitions_reached_the_replay_from_both_actors_and_the_outsider(cluster):
+def test_only_the_actors_own_transitions_reached_the_replay(cluster):
     inserted = cluster["status"]["learner-0"]["inserted"]
-    assert inserted.get("actor-0", 0) > 0 and inserted.get("actor-1", 0) > 0
-    assert inserted.get("outsider") == 8  # a batch written with plain msgpack + numpy
+    assert set(inserted) == {"actor-0", "actor-1"} and min(inserted.values()) > 0
 
 
 def test_lambda_was_published_and_used(cluster):
@@ -175,18 +194,16 @@ def test_rrd_files_hold_lambda_disagreement_and_returns(cluster):
     assert ids == {RUN}  # one recording across all processes
 
 
-def test_bad_payloads_were_dropped_and_counted(cluster):
+def test_bad_payloads_were_dropped_and_counted_and_forged_ones_never_arrived(cluster):
     status = cluster["status"]
     learner_drops = status["learner-0"]["dropped"]
-    assert learner_drops.get("?@bagsac/it-cluster/transitions/evil") == 1
-    assert learner_drops.get("evil-shape") == 1 and learner_drops.get("evil-lam") == 1
-    assert status["ensemble-0"]["dropped"].get("evil-shape") == 1
+    assert learner_drops == {"transitions/actor-0": 4, "lambda": 2}
+    assert status["ensemble-0"]["dropped"] == {"transitions/actor-0": 4}
     for actor in ("actor-0", "actor-1"):
-        assert status[actor]["dropped"].get("evil-w") == 1
-        assert status[actor]["dropped"].get("?@bagsac/it-cluster/progress") == 1
-    assert status["actor-0"]["policy_version"] < 10**9  # the bogus version was not adopted
+        assert status[actor]["dropped"] == {}  # the forged weights and progress never came
+        assert status[actor]["policy_version"] < 10**9
     logs = (cluster["run_dir"] / "logs" / "learner-0.log").read_text()
-    assert logs.count("dropped a payload from evil-shape") == 1
+    assert logs.count("dropped a payload on bagsac/it-cluster/transitions/actor-0") == 1
 
 
 def test_a_service_with_another_config_refuses_to_join(cluster):

@@ -17,7 +17,9 @@ from common.bus import client_config
 from common.config import preset
 from common.keys import Keys
 from common.metrics import read_metrics
-from services.cluster.__main__ import service_commands, stop_processes
+from common.access import LAUNCHER
+from services.cluster import security
+from services.cluster.__main__ import router_command, service_commands, stop_processes
 from services.serial.trainer import SerialTrainer
 from tests.conftest import cluster_up_argv
 
@@ -45,15 +47,19 @@ def protocol_config(runs: Path, run_id: str, steps: int, **sets):
     return cfg.validate()
 
 
-def open_client(port: int, timeout: float = 60.0) -> zenoh.Session:
+def open_client(port: int, run_dir: Path, name: str, timeout: float = 60.0) -> zenoh.Session:
+    """A session as `name` with the run's credentials, once the launcher has written them."""
     deadline = time.monotonic() + timeout
     while True:
         try:
-            return zenoh.open(client_config([f"tcp/127.0.0.1:{port}"]))
+            settings = security.saved(run_dir, name)
+            if settings is not None:
+                return zenoh.open(client_config([f"tcp/127.0.0.1:{port}"], settings))
         except zenoh.ZError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
+            pass
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"no router at port {port} admitting {name}")
+        time.sleep(0.2)
 
 
 def test_a_slow_eval_actor_scores_exactly_the_weights_of_each_eval_step(tmp_path):
@@ -63,10 +69,11 @@ def test_a_slow_eval_actor_scores_exactly_the_weights_of_each_eval_step(tmp_path
     config_path = run_dir / "config.json"
     config_path.write_text(json.dumps(cfg.to_dict()))
     endpoint = f"tcp/127.0.0.1:{PORT}"
-    commands = service_commands(cfg, config_path, endpoint, None)
+    bus = security.prepare(run_dir, cfg)
+    commands = service_commands(cfg, config_path, endpoint, None, bus=bus)
     commands["actor-eval"] = [sys.executable, "-c", SLOW_EVAL_ACTOR] + commands["actor-eval"][3:]
-    procs = {"router": subprocess.Popen([sys.executable, "-m", "services.router", "--listen", endpoint])}
-    session = open_client(PORT)
+    procs = {"router": subprocess.Popen(router_command(endpoint, bus))}
+    session = open_client(PORT, run_dir, LAUNCHER)
     try:
         for name, argv in commands.items():
             log = (run_dir / "logs" / f"{name}.log").open("w")
@@ -98,8 +105,8 @@ def launch(runs: Path, run_id: str, port: int, steps: int) -> tuple[subprocess.C
     def on_sample(sample: zenoh.Sample) -> None:
         message = msgpack.unpackb(sample.payload.to_bytes())
         if message["seq"] == 0:
-            first[message["sender"]] = message
-    session = open_client(port)
+            first[str(sample.key_expr).rsplit("/", 1)[-1]] = message
+    session = open_client(port, runs / run_id, "learner-0")  # the learner may read transitions
     subscriber = session.declare_subscriber(Keys(run_id).all_transitions, on_sample)
     out, _ = launcher.communicate(timeout=400)
     subscriber.undeclare()
