@@ -21,7 +21,7 @@ GRID ?= smoke
 JOBS ?= 1
 RESULTS ?=
 
-.PHONY: install test up down status view train experiment report export bench clean
+.PHONY: install test up down status view train experiment report export bench certs clean
 
 # Idempotent and silent once installed; reinstalls when pyproject.toml changes.
 install: $(STAMP)
@@ -78,6 +78,13 @@ export: install
 # writes bench-results/bench.json and bench.png, e.g. `make bench ARGS="--only sim"`.
 bench: install
 	$(PY) -m bench $(ARGS)
+
+# Across machines: a CA, the router's and each service's certificate and credentials file, and
+# the router config (mutual TLS, access control) under certs/ (git-ignored, keys mode 600),
+# e.g. `make certs ACTORS=4 HOSTS="trainer.lan 10.0.0.5"`.
+HOSTS ?=
+certs: install
+	$(PY) -m services.certs --out certs --actors $(ACTORS) $(addprefix --host ,$(HOSTS))
 
 clean:
 	rm -rf runs bench-results .pytest_cache

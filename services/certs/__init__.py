@@ -1,0 +1,1 @@
+"""Certificates for a run across machines (`make certs`)."""
