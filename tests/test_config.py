@@ -57,6 +57,9 @@ def test_config_round_trips_through_json():
     (["--env", "highway-v9"], "env.env_id"),
     (["--steps", "0"], "train.total_steps"),
     (["--run-id", "a/b"], "run_id"),
+    (["--set", "cluster.actor_share=0.5"], "cluster.actor_share"),
+    (["--set", "cluster.inbox_capacity=0"], "cluster.inbox_capacity"),
+    (["--set", "cluster.secure=maybe"], "cluster.secure"),
     (["--set", "pomdp.occlusion_mode=markov", "--set", "pomdp.occlusion_prob=0.8",
       "--set", "pomdp.mean_burst_length=2"], "pomdp.mean_burst_length"),
 ])

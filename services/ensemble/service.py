@@ -93,6 +93,9 @@ class EnsembleService:
         if not progress:
             return False
         self.progress.close()
+        # each actor's share counts from what the learner has taken from it (a restart too)
+        self.intake.received.update({k: v for k, v in progress[0].scalars["inserted"].items()
+                                     if k in actor_names(self.ctx.cfg)})
         learner_steps = progress[0].scalars["env_step"]
         if learner_steps > self.env_step + self.ctx.cfg.cluster.max_lambda_lag:  # a late joiner
             self.ctx.say(f"joining the run at env step {learner_steps} (had {self.env_step})")
