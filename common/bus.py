@@ -26,7 +26,7 @@ LOG_BURST, LOG_WINDOW_S = 10, 60.0  # at most LOG_BURST drop notices per window
 
 
 def client_config(endpoints: list[str], settings: dict[str, Any] | None = None) -> zenoh.Config:
-    """A client session connecting only to the given routers, multicast scouting off, with
+    """A client session connecting only to the given routers, scouting off, with
     `settings` (zenoh config path -> value: a credentials file's content) applied."""
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
