@@ -34,13 +34,15 @@ def bus(tmp_path_factory):
         if name not in sessions:
             sessions[name] = open_session([ENDPOINT], security.settings(name), timeout_s=30)
         return sessions[name]
-    session(LAUNCHER)  # the router is up
-    yield {"cfg": cfg, "run_dir": run_dir, "security": security, "session": session,
-           "keys": Keys(cfg.run_id)}
-    for s in sessions.values():
-        s.close()
-    router.terminate()
-    router.wait(timeout=10)
+    try:
+        session(LAUNCHER)  # the router is up
+        yield {"cfg": cfg, "run_dir": run_dir, "security": security, "session": session,
+               "keys": Keys(cfg.run_id)}
+    finally:
+        for s in sessions.values():
+            s.close()
+        router.terminate()
+        router.wait(timeout=10)
 
 
 def collect(session, key):

@@ -42,12 +42,14 @@ def tls(tmp_path_factory):
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.3)
-    session("cluster")  # the router is up
-    yield {"base": base, "session": session}
-    for s in opened:
-        s.close()
-    router.terminate()
-    router.wait(timeout=10)
+    try:
+        session("cluster")  # the router is up
+        yield {"base": base, "session": session}
+    finally:
+        for s in opened:
+            s.close()
+        router.terminate()
+        router.wait(timeout=10)
 
 
 def test_keys_are_private(tls):
