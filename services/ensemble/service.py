@@ -13,6 +13,7 @@ import time
 from typing import Any
 
 from common import builder, checkpoint
+from common.intake import Intake, actor_names
 from common.service import WAIT_NOTICE_S, ServiceContext
 from common.telemetry import log10_or_nan
 
@@ -31,13 +32,17 @@ class EnsembleService:
         saved = ctx.saved_state()
         if saved:
             self._restore(saved)
-        self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions)
-        self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress)
+        capacity = cfg.cluster.inbox_capacity
+        self.intake = Intake(cfg)
+        self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions,
+                                          capacity, senders=actor_names(cfg))
+        self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, capacity)
         self.lambda_tx = ctx.node.publisher(ctx.keys.lam)
         ctx.ready()
 
     def counters(self) -> dict[str, Any]:
-        return {"env_steps": self.env_step, "updates": self.ensemble.updates, **self.last}
+        return {"env_steps": self.env_step, "updates": self.ensemble.updates,
+                "over_share": dict(self.intake.over_share), **self.last}
 
     def _score(self, arrays: dict[str, Any]) -> None:
         ctx, cfg = self.ctx, self.ctx.cfg
@@ -88,6 +93,9 @@ class EnsembleService:
         if not progress:
             return False
         self.progress.close()
+        # each actor's share counts from what the learner has taken from it (a restart too)
+        self.intake.received.update({k: v for k, v in progress[0].scalars["inserted"].items()
+                                     if k in actor_names(self.ctx.cfg)})
         learner_steps = progress[0].scalars["env_step"]
         if learner_steps > self.env_step + self.ctx.cfg.cluster.max_lambda_lag:  # a late joiner
             self.ctx.say(f"joining the run at env step {learner_steps} (had {self.env_step})")
@@ -110,7 +118,9 @@ class EnsembleService:
                     continue
                 messages = self.transitions.drain(limit=4)
                 for msg in messages:
-                    self._score(msg.arrays)
+                    arrays = self.intake.take(msg)
+                    if arrays is not None:
+                        self._score(arrays)
                 if not messages and self.env_step == 0:
                     notice = self._idle(notice, f"transitions on {ctx.keys.all_transitions}")
                 elif not messages:
