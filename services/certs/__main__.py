@@ -60,6 +60,24 @@ def router_config(out: Path, names: list[str], listen: str) -> dict:
     }
 
 
+def json5_text(config: dict) -> str:
+    """The config as JSON5 a person can read: one line per rule, subject and policy."""
+    lines = ["{"]
+    for key, value in config.items():
+        if key == "access_control":
+            lines.append(f"  {json.dumps(key)}: {{")
+            for name, entry in value.items():
+                if isinstance(entry, list):
+                    lines += [f"    {json.dumps(name)}: ["]
+                    lines += [f"      {json.dumps(item)}," for item in entry] + ["    ],"]
+                else:
+                    lines.append(f"    {json.dumps(name)}: {json.dumps(entry)},")
+            lines.append("  },")
+        else:
+            lines.append(f"  {json.dumps(key)}: {json.dumps(value)},")
+    return "\n".join(lines + ["}"]) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.certs", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -88,8 +106,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{TLS}/connect_certificate": str(out / f"{name}.pem"),
             f"{TLS}/connect_private_key": str(out / f"{name}.key"), f"{TLS}/enable_mtls": True},
             indent=1) + "\n")
-    (out / "zenoh-router-tls.json5").write_text(HEADER + json.dumps(
-        router_config(out, names, args.listen), indent=1) + "\n")
+    (out / "zenoh-router-tls.json5").write_text(HEADER + json5_text(
+        router_config(out, names, args.listen)))
     print(f"certificates for the router and {', '.join(names)} in {out}/ (keys mode 600); "
           f"router: python -m services.router --config {out}/zenoh-router-tls.json5")
     return 0
