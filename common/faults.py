@@ -31,20 +31,24 @@ def check_finite_weights(named: Iterable[tuple[str, torch.Tensor]], updates: int
 
 class Watchdog:
     """Fails a run that stops moving: no new env step or update for `stall_s` seconds, or no
-    lambda_t for `lambda_s` seconds while the run expects one from the ensemble."""
+    lambda_t for `lambda_s` seconds while the run expects one from the ensemble (counted from
+    the first env step at the latest: before it, the ensemble has nothing to score)."""
 
     def __init__(self, stall_s: float, lambda_s: float, expects_lambda: bool):
         self.stall_s, self.lambda_s, self.expects_lambda = stall_s, lambda_s, expects_lambda
         now = time.monotonic()
         self.last_move, self.last_lambda = now, now
         self.counts = (0, 0)
+        self.lambda_seen = False
 
     def moved(self, env_steps: int, updates: int) -> None:
+        if self.counts[0] == 0 and env_steps > 0 and not self.lambda_seen:
+            self.last_lambda = time.monotonic()
         if (env_steps, updates) != self.counts:
             self.counts, self.last_move = (env_steps, updates), time.monotonic()
 
     def lambda_arrived(self) -> None:
-        self.last_lambda = time.monotonic()
+        self.last_lambda, self.lambda_seen = time.monotonic(), True
 
     def check(self, training: bool, waiting_for: str) -> None:
         """Raise RunFailed when a timeout has passed; `waiting_for` says what the run lacks."""

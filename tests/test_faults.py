@@ -42,6 +42,16 @@ def test_the_watchdog_fails_a_stalled_run_and_a_silent_ensemble():
     dog.check(training=False, waiting_for="")  # after training, the final eval has its own timeout
 
 
+def test_the_lambda_clock_starts_at_the_first_env_step_at_the_latest():
+    dog = Watchdog(stall_s=10.0, lambda_s=0.1, expects_lambda=True)
+    time.sleep(0.15)  # a slow start (the services still loading): nothing to score yet
+    dog.moved(1, 0)
+    dog.check(training=True, waiting_for="")
+    time.sleep(0.15)
+    with pytest.raises(RunFailed, match="no lambda from the ensemble"):
+        dog.check(training=True, waiting_for="")
+
+
 def test_a_method_without_an_ensemble_does_not_wait_for_lambda():
     dog = Watchdog(stall_s=10.0, lambda_s=0.01, expects_lambda=False)
     dog.moved(100, 50)
