@@ -21,7 +21,7 @@ GRID ?= smoke
 JOBS ?= 1
 RESULTS ?=
 
-.PHONY: install test up down status view train experiment report export bench clean
+.PHONY: install test test-fast mutants up down status view train experiment report export bench clean
 
 # Idempotent and silent once installed; reinstalls when pyproject.toml changes.
 install: $(STAMP)
@@ -37,6 +37,14 @@ $(STAMP): pyproject.toml
 
 test: install
 	$(PY) -m pytest -q
+
+# The tests not marked slow (no real cluster, no long training): well under a minute.
+test-fast: install
+	$(PY) -m pytest -q -m "not slow"
+
+# Inject each bug of mutants/catalogue.py into a scratch copy and check the fast tests catch it.
+mutants: install
+	$(PY) -m mutants $(ARGS)
 
 # The local cluster: router + learner + ensemble + ACTORS actors + eval actor, followed to the
 # end of the run, e.g. `make up ACTORS=3 METHOD=gsac LEVEL=severe STEPS=50000`.

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
 import torch
 
 from common import checkpoint, rundir, wire
@@ -47,6 +48,11 @@ def policy_state(policy: ActingPolicy) -> dict[str, torch.Tensor]:
     modules = {"control": policy.control, "guiding": policy.guiding}
     return {f"{name}.{k}": v for name, m in modules.items() if m is not None
             for k, v in m.state_dict().items()}
+
+
+def policy_arrays(policy: ActingPolicy) -> dict[str, np.ndarray]:
+    """`policy`'s weights as published (the learner's weights and eval snapshots)."""
+    return {k: v.detach().numpy() for k, v in policy_state(policy).items()}
 
 
 def load_policy_state(policy: ActingPolicy, arrays: dict[str, Any], version: int) -> None:

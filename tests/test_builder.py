@@ -11,7 +11,8 @@ def test_actor_env_seeds_stay_off_the_eval_scenarios_and_apart():
     eval_seeds = {builder.eval_base_seed(cfg) + j for j in range(100)}
     actor_seeds = {builder.make_actor_env(cfg, i, e).seed for i in range(3) for e in range(2)}
     assert len(actor_seeds) == 6 and not actor_seeds & eval_seeds
-    assert builder.make_actor_env(cfg).seed == cfg.train.seed  # the serial trainer's env
+    serial = builder.make_actor_env(cfg).seed
+    assert serial == cfg.train.seed and serial not in eval_seeds | actor_seeds  # the serial env
     assert builder.make_eval_env(cfg).seed == builder.eval_base_seed(cfg)
 
 

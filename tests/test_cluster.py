@@ -150,11 +150,23 @@ def test_lambda_was_published_and_used(cluster):
 
 def test_actors_adopted_newer_weights(cluster):
     episodes = list(read_metrics(cluster["run_dir"] / "metrics.jsonl", "episode"))
-    versions = [e["policy_version"] for e in episodes]
-    assert episodes and max(versions) > 0 and versions[-1] >= versions[0]
+    for actor in ("actor-0", "actor-1"):  # each actor's own episodes, in the order it sent them
+        versions = [e["policy_version"] for e in episodes if e["sender"] == actor]
+        assert versions and versions == sorted(versions) and versions[-1] > 0, actor
     evals = list(read_metrics(cluster["run_dir"] / "metrics.jsonl", "eval"))
-    assert [e["env_step"] for e in evals] == [600, 1200]
-    assert evals[-1]["policy_version"] > 0
+    # each eval scored the weights of its step: k - learning_starts + 1 updates
+    assert [(e["env_step"], e["policy_version"]) for e in evals] == [(600, 345), (1200, 945)]
+
+
+def test_policy_lag_is_positive_and_bounded(cluster):
+    """Rows are acted by weights the learner has since improved on, by at most what the actors'
+    lead and the weights' publishing interval allow."""
+    cfg = json.loads((cluster["run_dir"] / "config.json").read_text())["cluster"]
+    bound = cfg["actor_lead"] + cfg["weights_every"]
+    summary = json.loads((cluster["run_dir"] / "summary.json").read_text())
+    assert 0 < summary["policy_lag"] <= bound
+    lags = [r["policy_lag"] for r in read_metrics(cluster["run_dir"] / "metrics.jsonl", "step")]
+    assert lags and all(0 <= lag <= bound for lag in lags)
 
 
 def test_rrd_files_hold_lambda_disagreement_and_returns(cluster):

@@ -56,3 +56,17 @@ def test_training_starts_with_the_first_transition(rng):
     for _ in range(50):
         last = ens.train_step()
     assert last < first  # it fits the one transition it has
+
+
+def test_each_member_trains_on_its_own_minibatch(rng):
+    cfg = preset("bagsac").validate()
+    ens = DisagreementEnsemble(cfg, seed=0)
+    ens.observe(transitions(1000, rng))
+    inputs = []
+    ens.model.register_forward_pre_hook(lambda module, args: inputs.append(args[0]))
+    ens.train_step()
+    (x,) = inputs
+    n, b = cfg.ensemble.num_members, cfg.ensemble.batch_size
+    assert x.shape == (n, b, cfg.history_dim + 2)
+    batches = [{tuple(row) for row in member.tolist()} for member in x]
+    assert all(batches[i] != batches[j] for i in range(n) for j in range(i + 1, n))

@@ -156,3 +156,42 @@ def test_lambda_changes_the_control_actor_and_nothing_else():
     for name in ("critic", "guiding", "distill"):
         assert all(torch.equal(a, b) for a, b in zip(results[0.0][name], results[5.0][name]))
     assert any(not torch.equal(a, b) for a, b in zip(results[0.0]["control"], results[5.0]["control"]))
+
+
+@pytest.mark.parametrize("method", ["bagsac", "sac"])
+def test_the_critic_regresses_onto_eq1_computed_by_hand(method):
+    """y = r + gamma (1 - d) (min_i Q'_i(x', a') - alpha log pi(a'|x')), a' ~ pi(.|x'): pi_g on
+    s' with alpha_g for a guided critic (on s), pi_c on o' with alpha_c for vanilla SAC (on o)."""
+    torch.manual_seed(0)
+    cfg = preset(method).validate()
+    learner = GSACLearner(cfg)
+    batch = to_tensors(fake_batch(cfg))
+    x = "state" if cfg.sac.guided else "history"
+    actor, temp = ((learner.guiding, learner.guiding_temp) if cfg.sac.guided
+                   else (learner.control, learner.control_temp))
+    actor, alpha = copy.deepcopy(actor), temp.alpha.item()
+    critic, target = copy.deepcopy(learner.critic), copy.deepcopy(learner.critic_target)
+    with torch.no_grad():
+        torch.manual_seed(5)  # the update's first draw is a' ~ pi(.|x')
+        next_action, next_logp, _ = actor(batch["next_" + x])
+        next_q = torch.min(*target(batch["next_" + x], next_action))
+        y = batch["reward"] + cfg.sac.gamma * (1 - batch["terminal"]) * (next_q - alpha * next_logp)
+        q1, q2 = critic(batch[x], batch["action"])
+        want = ((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean()
+    torch.manual_seed(5)
+    metrics = learner.update(batch, lam=0.1)
+    assert metrics["critic_loss"] == pytest.approx(want.item(), rel=1e-5)
+    assert metrics["q_mean"] == pytest.approx(q1.mean().item(), rel=1e-5)
+
+
+def test_d_regresses_the_updated_guiding_actors_deterministic_action():
+    torch.manual_seed(0)
+    cfg = preset("bagsac").validate()
+    learner = GSACLearner(cfg)
+    batch = to_tensors(fake_batch(cfg))
+    distill = copy.deepcopy(learner.distill)  # D before its step: the loss is of that D
+    metrics = learner.update(batch, lam=0.1)
+    with torch.no_grad():
+        teacher = learner.guiding.deterministic(batch["state"])  # pi_g after its own step
+        want = ((distill(batch["history"]) - teacher) ** 2).sum(-1).mean()
+    assert metrics["distill_loss"] == pytest.approx(want.item(), rel=1e-5)

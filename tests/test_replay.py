@@ -30,3 +30,11 @@ def test_extra_columns_are_ignored_and_sampling_is_seeded():
         buf.add_batch({"r": np.arange(10), "policy_version": np.arange(10)})
     assert np.array_equal(a.sample(5)["r"], b.sample(5)["r"])
     assert a.sample_index((4, 6)).shape == (4, 6)
+
+
+def test_sampling_draws_only_filled_rows_though_unfilled_ones_hold_a_valid_reward():
+    buf = ReplayBuffer(100, {"id": (), "reward": ()}, seed=0)
+    buf.add_batch({"id": np.arange(1, 4), "reward": np.zeros(3)})  # reward 0, as in empty rows
+    assert set(buf.sample(500)["id"].tolist()) == {1.0, 2.0, 3.0}
+    idx = buf.sample_index((5, 100))
+    assert idx.min() == 0 and idx.max() == 2

@@ -107,6 +107,9 @@ REJECTIONS = [
     ("wrong field type", lambda s: pack(raw_message(s, seq="x")), "field 'seq'"),
     ("bool as number", lambda s: pack(raw_message(s, seq=True)), "bool"),
     ("unknown field", lambda s: pack(raw_message(s, extra=1)), "unknown fields"),
+    ("unknown column", lambda s: pack({**raw_message(s), "arrays": {
+        **raw_message(s)["arrays"], "bonus": wire.encode_array(np.zeros(4, np.float32))}}),
+     "arrays"),
     ("missing column", lambda s: pack({**raw_message(s), "arrays": {
         k: v for k, v in raw_message(s)["arrays"].items() if k != "reward"}}), "arrays"),
     ("wrong dtype", lambda s: bad_array(s, "reward", dtype="<f8"), "dtype"),

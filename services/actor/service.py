@@ -19,11 +19,37 @@ from typing import Any
 import numpy as np
 
 from common import builder
-from common.acting import EnvLoop, evaluate
+from common.acting import EnvLoop, EvalResult, evaluate
 from common.bus import AliveSet
 from common.rate import UpdateRatio
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
 from common.telemetry import eval_entities
+from common.wire import Message
+
+
+def ahead_of_learner(rate: UpdateRatio, progress: dict[str, Any], sent: int, name: str,
+                     lead: int) -> bool:
+    """Rate control: this actor's steps not yet acknowledged in the learner's `progress`, or
+    the learner's unconsumed backlog, exceed the lead."""
+    in_flight = sent - progress["inserted"].get(name, 0)
+    backlog = rate.backlog(progress["env_step"], progress["updates"])
+    return in_flight > lead or backlog > lead
+
+
+def newest_weights(messages: list[Message], version: int) -> Message | None:
+    """The weights message of the highest policy version above `version`; None if none is."""
+    newer = [m for m in messages if m.scalars["policy_version"] > version]
+    return max(newer, key=lambda m: m.scalars["policy_version"], default=None)
+
+
+def eval_message(snapshot: dict[str, Any], result: EvalResult, seconds: float
+                 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The scalars and arrays of an eval message: `result`, labelled with the env step and
+    policy version of the snapshot it scored."""
+    fields = asdict(result)
+    returns = np.asarray(fields.pop("returns"), dtype=np.float64)
+    return ({"env_step": snapshot["env_step"], "policy_version": snapshot["policy_version"],
+             "seconds": seconds, **fields}, {"returns": returns})
 
 
 class ActorService:
@@ -65,9 +91,9 @@ class ActorService:
                 "paused_s": round(self.paused_s, 1)}
 
     def _poll(self) -> None:
-        for msg in self.weights.drain():
-            if msg.scalars["policy_version"] > self.policy.version:
-                load_policy_state(self.policy, msg.arrays, msg.scalars["policy_version"])
+        newest = newest_weights(self.weights.drain(), self.policy.version)
+        if newest is not None:
+            load_policy_state(self.policy, newest.arrays, newest.scalars["policy_version"])
         for msg in self.progress_in.drain():
             if self.progress is None and self.sent == 0:
                 # a restarted actor: what the learner took from this name before counts as sent
@@ -95,10 +121,8 @@ class ActorService:
 
     def _too_far_ahead(self) -> bool:
         """Rate control: in-flight steps or the learner's unconsumed backlog exceed the lead."""
-        cfg = self.ctx.cfg
-        lead = cfg.cluster.actor_lead
-        backlog = self.rate.backlog(self.progress["env_step"], self.progress["updates"])
-        return self.sent - self._acked() > lead or backlog > lead
+        return ahead_of_learner(self.rate, self.progress, self.sent, self.ctx.name,
+                                self.ctx.cfg.cluster.actor_lead)
 
     def run(self) -> None:
         os.nice(self.ctx.cfg.cluster.actor_niceness)
@@ -176,11 +200,8 @@ class ActorService:
             load_policy_state(self.policy, snapshot[0].arrays, version)
             started = time.monotonic()
             result = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg))
-            fields = asdict(result)
-            returns = np.asarray(fields.pop("returns"), dtype=np.float64)
             ctx.publish(self.eval_tx, ctx.schemas.eval,
-                        {"env_step": label, "policy_version": version,
-                         "seconds": time.monotonic() - started, **fields}, {"returns": returns})
+                        *eval_message(snapshot[0].scalars, result, time.monotonic() - started))
             ctx.telemetry.scalars(label, eval_entities(result))
             ctx.say(f"eval at env step {label}: return {result.mean_return:.1f}, "
                     f"collisions {result.collision_rate:.0%} (policy v{version})")

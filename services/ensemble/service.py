@@ -10,11 +10,26 @@ of its own it then calibrates over a fresh warmup of W steps from there.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
+
 from common import builder, checkpoint
+from common.guidance import Schedule
 from common.service import WAIT_NOTICE_S, ServiceContext
 from common.telemetry import log10_or_nan
+
+
+def score_rows(u_batch: np.ndarray, env_step: int, total_steps: int, warmup_origin: int,
+               schedule: Schedule) -> Iterator[tuple[int, float, float]]:
+    """(env step, u_t, lambda_t) of each row of a batch to score, in order, from `env_step`;
+    rows past the run's `total_steps` are not scored. The schedule's warmup counts from
+    `warmup_origin`. Lazy: the schedule sees row t only once row t - 1 has been handled."""
+    for u in u_batch[:max(total_steps - env_step, 0)]:
+        u = float(u)
+        yield env_step, u, schedule(env_step - warmup_origin, u)
+        env_step += 1
 
 
 class EnsembleService:
@@ -42,11 +57,9 @@ class EnsembleService:
     def _score(self, arrays: dict[str, Any]) -> None:
         ctx, cfg = self.ctx, self.ctx.cfg
         u_batch = self.ensemble.observe(arrays)
-        for u in u_batch:
-            if self.env_step >= cfg.train.total_steps:
-                break  # the surplus of the run is not scored; the last lambda still goes out
-            u = float(u)
-            lam = self.schedule(self.env_step - self.warmup_origin, u)
+        # the surplus of the run is not scored; the last lambda still goes out
+        for _, u, lam in score_rows(u_batch, self.env_step, cfg.train.total_steps,
+                                       self.warmup_origin, self.schedule):
             calib = self.schedule.calibration()
             self.ensemble.train_step()
             scalars = {"guidance/lambda": lam, "disagreement/log10_u": log10_or_nan(u)}

@@ -24,19 +24,69 @@ from collections import Counter, deque
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from common import builder, checkpoint
 from common.acting import ActingPolicy
 from common.bus import AliveSet
 from common.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
 from common.gsac import to_tensors
 from common.rate import UpdateRatio
-from common.service import WAIT_NOTICE_S, ServiceContext, policy_state
+from common.service import WAIT_NOTICE_S, ServiceContext, policy_arrays, policy_state
 from common.telemetry import update_entities
 from common import wire
 
 UPDATES_PER_POLL = 4
 FINAL_EVAL_TIMEOUT_S = 900.0
 EVAL_ACTOR = "actor-eval"  # the eval actor's name on the bus (service actor, instance eval)
+
+
+Batch = dict[str, np.ndarray]
+
+
+def take_rows(pending: deque[tuple[str, Batch]], room: int) -> list[tuple[str, Batch]]:
+    """Pop up to `room` rows off the front of `pending`, oldest first; a batch that does not fit
+    is split, and its rest stays at the front."""
+    taken = []
+    while pending and room > 0:
+        sender, batch = pending[0]
+        n = len(batch["reward"])
+        if n > room:
+            pending[0] = (sender, {k: v[room:] for k, v in batch.items()})
+            batch, n = {k: v[:room] for k, v in batch.items()}, room
+        else:
+            pending.popleft()
+        taken.append((sender, batch))
+        room -= n
+    return taken
+
+
+def insert_room(env_steps: int, total_steps: int, boundaries: tuple[int, ...]) -> int:
+    """Rows that may enter the replay: up to the run's total, and no further than the next
+    boundary (an evaluation or checkpoint step; 0 for none)."""
+    room = total_steps - env_steps
+    for boundary in boundaries:
+        if boundary:
+            room = min(room, boundary - env_steps)
+    return room
+
+
+def policy_lag(updates: int, versions: np.ndarray) -> np.ndarray:
+    """How many updates older than the learner's the policy that acted each row is (>= 0)."""
+    return updates - versions
+
+
+def lambda_too_old(env_steps: int, lambda_step: int, max_lag: int) -> bool:
+    """Whether a lambda_t scored at `lambda_step` is more than `max_lag` env steps old."""
+    return env_steps - lambda_step > max_lag
+
+
+def run_over(finished_at: float | None, now: float, last_eval_step: int, final_eval_step: int,
+             timeout_s: float = FINAL_EVAL_TIMEOUT_S) -> bool:
+    """Whether the run may end: training is done, and the last evaluation is in or has been
+    waited for longer than `timeout_s`."""
+    return finished_at is not None and (last_eval_step >= final_eval_step
+                                        or now - finished_at > timeout_s)
 
 
 class LagStats:
@@ -128,37 +178,22 @@ class LearnerService:
     def _insert_limit(self) -> int:
         """Rows that may enter the replay now: up to the run's total, and no further than the
         next evaluation or checkpoint step until its snapshot or checkpoint is out."""
-        room = self.ctx.cfg.train.total_steps - self.env_steps
-        for boundary in (self.next_snapshot, self.next_checkpoint):
-            if boundary:
-                room = min(room, boundary - self.env_steps)
-        return room
+        return insert_room(self.env_steps, self.ctx.cfg.train.total_steps,
+                           (self.next_snapshot, self.next_checkpoint))
 
     def _insert(self) -> None:
         """Move received rows into the replay, as far as `_insert_limit` allows."""
-        total = self.ctx.cfg.train.total_steps
-        while self.pending:
-            room = self._insert_limit()
-            if self.env_steps >= total:  # the run has all its steps: the rest is surplus
-                self.surplus += sum(len(b["reward"]) for _, b in self.pending)
-                self.pending.clear()
-                break
-            if room <= 0:
-                break
-            sender, batch = self.pending[0]
-            n = len(batch["reward"])
-            if n > room:
-                self.pending[0] = (sender, {k: v[room:] for k, v in batch.items()})
-                batch, n = {k: v[:room] for k, v in batch.items()}, room
-            else:
-                self.pending.popleft()
+        for sender, batch in take_rows(self.pending, self._insert_limit()):
             self.replay.add_batch(batch)
             if self.first_insert is None:
                 self.first_insert = time.monotonic()
+            n = len(batch["reward"])
             self.inserted[sender] += n
-            lag = self.learner.updates - batch["policy_version"]
-            self.lag_sum += float(lag.sum())
+            self.lag_sum += float(policy_lag(self.learner.updates, batch["policy_version"]).sum())
             self.lag_count += n
+        if self.env_steps >= self.ctx.cfg.train.total_steps:  # the rest is surplus
+            self.surplus += sum(len(b["reward"]) for _, b in self.pending)
+            self.pending.clear()
 
     def _ingest(self) -> None:
         for msg in self.transitions.drain():
@@ -206,8 +241,8 @@ class LearnerService:
 
     def _lambda_too_old(self) -> bool:
         """Whether the newest lambda_t is more than `cluster.max_lambda_lag` env steps old."""
-        return (self.lambda_from_ensemble
-                and self.env_steps - self.lambda_step > self.ctx.cfg.cluster.max_lambda_lag)
+        return self.lambda_from_ensemble and lambda_too_old(
+            self.env_steps, self.lambda_step, self.ctx.cfg.cluster.max_lambda_lag)
 
     def _log_update(self, metrics: Mapping[str, float]) -> None:
         step = self.env_steps
@@ -228,9 +263,9 @@ class LearnerService:
             return False
         if EVAL_ACTOR not in self.alive.names:
             return False  # the status line says that the run waits for the eval actor
-        arrays = {k: v.detach().numpy() for k, v in policy_state(self.policy).items()}
         self.ctx.publish(self.snapshot_tx, self.ctx.schemas.weights,
-                         {"policy_version": self.learner.updates, "env_step": self.env_steps}, arrays)
+                         {"policy_version": self.learner.updates, "env_step": self.env_steps},
+                         policy_arrays(self.policy))
         self.last_snapshot = self.next_snapshot
         following = self.next_snapshot + cfg.train.eval_every
         self.next_snapshot = following if following <= self._final_eval_step() else 0
@@ -285,11 +320,10 @@ class LearnerService:
         self.ctx.say(f"resumed at env step {self.env_steps}, update {self.learner.updates}")
 
     def _publish_weights(self) -> None:
-        state = policy_state(self.policy)
-        check_finite_weights(state.items(), self.learner.updates)
-        arrays = {k: v.detach().numpy() for k, v in state.items()}
+        check_finite_weights(policy_state(self.policy).items(), self.learner.updates)
         self.ctx.publish(self.weights_tx, self.ctx.schemas.weights,
-                         {"policy_version": self.learner.updates, "env_step": self.env_steps}, arrays)
+                         {"policy_version": self.learner.updates, "env_step": self.env_steps},
+                         policy_arrays(self.policy))
 
     def _publish_progress(self, done: bool = False) -> None:
         now = time.monotonic()
@@ -353,9 +387,7 @@ class LearnerService:
                 self._publish_progress(done=True)
                 ctx.say(f"training done: {self.env_steps} env steps, {self.learner.updates} "
                         f"updates; waiting for the eval at env step {self._final_eval_step()}")
-            if self.finished_at is not None and (
-                    self.last_eval_step >= self._final_eval_step()
-                    or now - self.finished_at > FINAL_EVAL_TIMEOUT_S):
+            if run_over(self.finished_at, now, self.last_eval_step, self._final_eval_step()):
                 self._finish(now - start)
                 return
             if not busy:

@@ -1,0 +1,90 @@
+"""The acting side on real highway-env: which actor acts on which step, and what evaluation
+reads (the deterministic control actor on o_t, one seeded scenario per episode)."""
+
+import numpy as np
+import pytest
+import torch
+
+from common.acting import ActingPolicy, EnvLoop, evaluate
+from common.builder import make_initial_policy
+from common.config import preset
+from common.pomdp import PomdpEnv
+
+
+class RecordingPolicy(ActingPolicy):
+    """Records, for each action, whether it was given the state and whether it was deterministic."""
+
+    def __init__(self, policy: ActingPolicy):
+        super().__init__({"control": policy.control, "guiding": policy.guiding})
+        self.calls: list[tuple[bool, bool]] = []
+
+    def act(self, history, state=None, deterministic=False):
+        self.calls.append((state is not None, deterministic))
+        return super().act(history, state, deterministic)
+
+
+class RecordingEnv(PomdpEnv):
+    """Records the seed of every reset."""
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.reset_seeds: list[int | None] = []
+
+    def reset(self, seed=None):
+        self.reset_seeds.append(seed)
+        return super().reset(seed)
+
+
+def config(method):
+    cfg = preset(method).validate()
+    cfg.env.highway_config = {"duration": 4}  # short episodes: a few cross an episode end
+    cfg.train.eval_episodes = 2
+    return cfg
+
+
+@pytest.mark.parametrize("method", ["bagsac", "sac"])
+def test_the_guiding_actor_acts_on_even_steps_and_the_control_actor_on_odd_ones(method):
+    cfg = config(method)
+    policy = RecordingPolicy(make_initial_policy(cfg))
+    env = PomdpEnv(cfg.env, cfg.pomdp, seed=0)
+    loop = EnvLoop(env, policy, cfg)
+    turns, ends = [], 0
+    for _ in range(30):
+        turns.append(loop.guiding_turn())
+        transition, finished = loop.step()
+        ends += finished is not None
+        assert ("state" in transition) == cfg.sac.guided
+    env.close()
+    assert ends >= 1  # the alternation runs on across an episode's end
+    guided = [step % 2 == 0 and cfg.sac.guided for step in range(30)]
+    assert turns == guided
+    assert policy.calls == [(g, False) for g in guided]  # stochastic actions while training
+
+
+def test_act_picks_pi_g_on_the_state_and_pi_c_on_the_history():
+    cfg = preset("bagsac").validate()
+    policy = make_initial_policy(cfg)
+    rng = np.random.default_rng(0)
+    h = rng.normal(size=cfg.history_dim).astype(np.float32)
+    s = rng.normal(size=cfg.env.state_dim).astype(np.float32)
+    with torch.no_grad():
+        want_c = policy.control.deterministic(torch.from_numpy(h)[None])[0].numpy()
+        want_g = policy.guiding.deterministic(torch.from_numpy(s)[None])[0].numpy()
+    assert np.array_equal(policy.act(h, deterministic=True), want_c)
+    assert np.array_equal(policy.act(h, s, deterministic=True), want_g)
+    torch.manual_seed(0)
+    sampled = policy.act(h)
+    assert not np.array_equal(sampled, want_c) and np.abs(sampled).max() < 1
+
+
+def test_evaluation_runs_the_deterministic_control_actor_on_o_t_only():
+    cfg = config("bagsac")
+    policy = RecordingPolicy(make_initial_policy(cfg))
+    env = RecordingEnv(cfg.env, cfg.pomdp, 0)
+    first = evaluate(policy, env, cfg, base_seed=500)
+    assert policy.calls and set(policy.calls) == {(False, True)}  # no state, deterministic
+    assert env.reset_seeds == [500, 501]  # one scenario per episode, the same every time
+    assert len(first.returns) == 2 and first.returns[0] != first.returns[1]
+    again = evaluate(policy, env, cfg, base_seed=500)
+    env.close()
+    assert again == first

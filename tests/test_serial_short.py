@@ -1,0 +1,43 @@
+"""Short serial runs (fast): updates_per_step other than 1, the evaluation steps and the
+version each scored, and that the seed changes the run."""
+
+from pathlib import Path
+
+import pytest
+
+from common.metrics import read_metrics
+from common.rate import UpdateRatio
+from services.serial.trainer import SerialTrainer
+from tests.conftest import small_config
+
+STEPS = 100
+
+
+def short_config(tmp_path: Path, **overrides):
+    return small_config("bagsac", tmp_path, steps=STEPS, train__eval_every=50,
+                        env__highway_config={"duration": 4}, **overrides)
+
+
+@pytest.mark.parametrize("ups", [0.5, 2.0])
+def test_updates_follow_updates_per_step_and_evals_score_the_policy_of_their_step(ups, tmp_path):
+    cfg = short_config(tmp_path, train__updates_per_step=ups)
+    summary = SerialTrainer(cfg, quiet=True).run()
+    rate = UpdateRatio(ups, cfg.sac.learning_starts)
+    assert summary["updates"] == int(ups * (STEPS - 64 + 1)) == rate.target_updates(STEPS)
+    metrics = Path(summary["run_dir"]) / "metrics.jsonl"
+    steps = list(read_metrics(metrics, "step"))
+    assert [r["updates"] for r in steps] == [rate.target_updates(t + 1) for t in range(STEPS)]
+    evals = list(read_metrics(metrics, "eval"))
+    assert [(e["env_step"], e["policy_version"]) for e in evals] == [
+        (k, rate.target_updates(k)) for k in (50, 100)]
+
+
+def test_another_seed_gives_another_run(tmp_path):
+    a = SerialTrainer(short_config(tmp_path / "a"), quiet=True)
+    b = SerialTrainer(short_config(tmp_path / "b", train__seed=8), quiet=True)
+    assert a.initial_weights != b.initial_weights  # networks
+    assert (a.loop.state != b.loop.state).any()  # traffic
+    runs = [t.run() for t in (a, b)]
+    u = [[r["u"] for r in read_metrics(Path(s["run_dir"]) / "metrics.jsonl", "step")]
+         for s in runs]
+    assert u[0] != u[1]  # and what the ensemble saw
