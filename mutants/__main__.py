@@ -7,20 +7,19 @@ run the fast tests named for it; a mutant is caught when they fail.
 
 Every patch's search text must occur exactly once in its file (checked before anything runs),
 so the list fails loudly rather than going stale. The working tree is never modified: each
-worker has its own copy, and the unmutated tests must pass there first.
+worker has its own copy, and the unmutated tests must pass there first. Each test run is a
+fork of this process, which has imported the heavy third-party packages once.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
-import queue
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from mutants.catalogue import MUTANTS, Mutant
@@ -28,56 +27,81 @@ from mutants.catalogue import MUTANTS, Mutant
 ROOT = Path(__file__).resolve().parent.parent
 SKIP = shutil.ignore_patterns(".git", ".venv", "runs", "bench-results", "__pycache__",
                               ".pytest_cache", "*.egg-info", "results", "mutants")
+PRELOAD = ("numpy", "torch", "gymnasium", "highway_env", "msgpack", "zenoh", "rerun",
+           "matplotlib.pyplot", "pytest")
 TIMEOUT_S = 300
 
 
 def check(mutants: list[Mutant]) -> None:
-    """Every search text occurs exactly once in its file; exit 2 naming the first that does not."""
+    """Every search text occurs exactly once in its file; exit naming the first that does not."""
     for m in mutants:
         for path, old, _ in m.patches:
             found = (ROOT / path).read_text().count(old)
             if found != 1:
                 sys.exit(f"mutant {m.name}: search text found {found} times in {path}: {old!r}")
         for test in m.tests:
-            if not (ROOT / test).exists():
+            if not (ROOT / test.split("::")[0]).exists():
                 sys.exit(f"mutant {m.name}: no test file {test}")
 
 
-def pytest(copy: Path, tests: tuple[str, ...] | list[str]) -> tuple[int, str]:
-    """Run the fast tests of `tests` in `copy`, stopping at the first failure."""
-    argv = [sys.executable, "-m", "pytest", "-x", "-q", "-m", "not slow", "-p", "no:cacheprovider",
-            "--basetemp", str(copy.parent / f"{copy.name}-tmp"), *tests]
-    env = {**os.environ, "PYTHONPATH": str(copy), "PYTHONDONTWRITEBYTECODE": "1"}
+def start_pytest(copy: Path, tests: tuple[str, ...] | list[str], log: Path) -> int:
+    """Fork a process that runs the fast tests of `tests` in `copy`, stopping at the first
+    failure, its output in `log`; returns its pid."""
+    pid = os.fork()
+    if pid:
+        return pid
+    code = 3
     try:
-        done = subprocess.run(argv, cwd=copy, env=env, capture_output=True, text=True,
-                              timeout=TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        return -1, "timeout"
-    return done.returncode, done.stdout + done.stderr
-
-
-def first_failure(output: str) -> str:
-    lines = [ln for ln in output.splitlines() if ln.startswith(("FAILED", "ERROR"))]
-    return lines[0].split(" - ")[0] if lines else output.strip().splitlines()[-1][:120]
-
-
-def run_one(copies: queue.Queue, m: Mutant) -> tuple[Mutant, bool, str, float]:
-    copy = copies.get()
-    started = time.monotonic()
-    originals = {path: (copy / path).read_text() for path, _, _ in m.patches}
-    try:
-        for path, old, new in m.patches:
-            target = copy / path
-            target.write_text(target.read_text().replace(old, new))
-        rc, output = pytest(copy, m.tests)
+        fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.chdir(copy)
+        sys.path.insert(0, str(copy))
+        sys.dont_write_bytecode = True  # a mutated module's .pyc must never outlive it
+        import common
+        if not common.__file__.startswith(str(copy)):
+            print(f"the copy imports the project from {common.__file__}")
+        else:
+            import pytest
+            code = int(pytest.main(["-x", "-q", "-m", "not slow", "-p", "no:cacheprovider",
+                                    "--basetemp", f"{copy}-tmp", *tests]))
     finally:
-        for path, text in originals.items():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+
+def wait_any(running: dict[int, float]) -> tuple[int, int]:
+    """(pid, exit code) of the first of `running` (pid -> start time) to end; -1: timed out."""
+    while True:
+        for pid, started in running.items():
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                return pid, os.waitstatus_to_exitcode(status)
+            if time.monotonic() - started > TIMEOUT_S:
+                os.kill(pid, 9)
+                os.waitpid(pid, 0)
+                return pid, -1
+        time.sleep(0.05)
+
+
+def summary_line(log: Path) -> str:
+    lines = log.read_text().splitlines() if log.exists() else []
+    failed = [ln for ln in lines if ln.startswith(("FAILED", "ERROR"))]
+    return failed[0].split(" - ")[0] if failed else (lines[-1][:120] if lines else "no output")
+
+
+def apply(copy: Path, m: Mutant, undo: dict[str, str] | None = None) -> dict[str, str]:
+    """Apply `m`'s patches in `copy` (or, given `undo`, restore the files); returns the originals."""
+    if undo is not None:
+        for path, text in undo.items():
             (copy / path).write_text(text)
-        copies.put(copy)
-    if rc == 5:
-        sys.exit(f"mutant {m.name}: no fast test selected in {m.tests}")
-    caught = rc != 0
-    return m, caught, first_failure(output) if caught else "all passed", time.monotonic() - started
+        return undo
+    originals = {path: (copy / path).read_text() for path, _, _ in m.patches}
+    for path, old, new in m.patches:
+        target = copy / path
+        target.write_text(target.read_text().replace(old, new))
+    return originals
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,33 +122,51 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     check(mutants)
     started = time.monotonic()
+    for name in PRELOAD:
+        importlib.import_module(name)
     with tempfile.TemporaryDirectory(prefix="mutants-") as scratch:
-        copies: queue.Queue = queue.Queue()
-        for i in range(args.jobs):
-            copy = Path(scratch) / f"w{i}"
+        copies = [Path(scratch) / f"w{i}" for i in range(args.jobs)]
+        for copy in copies:
             shutil.copytree(ROOT, copy, ignore=SKIP)
-            copies.put(copy)
-        probe = subprocess.run([sys.executable, "-c", "import common; print(common.__file__)"],
-                               cwd=copy, env={**os.environ, "PYTHONPATH": str(copy)},
-                               capture_output=True, text=True)
-        if not probe.stdout.startswith(str(copy)):
-            sys.exit(f"the scratch copy imports the project from elsewhere: {probe.stdout!r}")
         tests = sorted({t for m in mutants for t in m.tests})
-        rc, output = pytest(copy, tests)
-        if rc != 0:
-            sys.exit(f"the unmutated tests fail, so no mutant can be judged:\n{output[-3000:]}")
-        print(f"baseline: {len(tests)} test files pass unmutated "
+        shares = [(copy, tests[i::len(copies)], Path(scratch) / f"baseline-{i}.log")
+                  for i, copy in enumerate(copies) if tests[i::len(copies)]]
+        logs = {start_pytest(*share): share[2] for share in shares}
+        pending = dict.fromkeys(logs, time.monotonic())
+        while pending:
+            pid, code = wait_any(pending)
+            del pending[pid]
+            if code != 0:
+                sys.exit(f"the unmutated tests fail, so no mutant can be judged:\n"
+                         f"{logs[pid].read_text()[-3000:]}")
+        print(f"baseline: the {len(tests)} test selections pass unmutated "
               f"({time.monotonic() - started:.0f} s)", flush=True)
-        missed = []
-        with ThreadPoolExecutor(args.jobs) as pool:
-            for m, caught, detail, seconds in pool.map(lambda m: run_one(copies, m), mutants):
-                print(f"{'caught' if caught else 'MISSED'}  {m.name:32} {seconds:5.1f} s  {detail}",
-                      flush=True)
-                if not caught:
-                    missed.append(m.name)
+        todo, missed = list(mutants), []
+        running: dict[int, float] = {}
+        jobs: dict[int, tuple[Mutant, Path, dict[str, str], Path]] = {}
+        while todo or running:
+            while todo and copies:
+                m, copy = todo.pop(0), copies.pop()
+                log = Path(scratch) / f"{m.name}.log"
+                originals = apply(copy, m)
+                pid = start_pytest(copy, m.tests, log)
+                running[pid], jobs[pid] = time.monotonic(), (m, copy, originals, log)
+            pid, code = wait_any(running)
+            seconds = time.monotonic() - running.pop(pid)
+            m, copy, originals, log = jobs.pop(pid)
+            apply(copy, m, undo=originals)
+            copies.append(copy)
+            if code == 5:
+                sys.exit(f"mutant {m.name}: no fast test selected in {m.tests}")
+            caught = code != 0
+            detail = "timed out" if code == -1 else summary_line(log)
+            print(f"{'caught' if caught else 'MISSED'}  {m.name:32} {seconds:5.1f} s  {detail}",
+                  flush=True)
+            if not caught:
+                missed.append(m.name)
     total = len(mutants)
-    print(f"mutation score: {total - len(missed)}/{total} caught "
-          f"in {time.monotonic() - started:.0f} s" + (f"; missed: {', '.join(missed)}" if missed else ""))
+    print(f"mutation score: {total - len(missed)}/{total} caught in "
+          f"{time.monotonic() - started:.0f} s" + (f"; missed: {', '.join(missed)}" if missed else ""))
     return 1 if missed else 0
 
 

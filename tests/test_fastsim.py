@@ -158,6 +158,7 @@ def run_case(env_id: str, level: str, source_name: str, seed: int, episodes: int
     return total
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level", LEVELS)
 @pytest.mark.parametrize("source", SOURCES)
 def test_highway_fast_matches_stock(level, source):
@@ -168,6 +169,7 @@ def test_highway_fast_matches_stock(level, source):
     assert tally.steps >= 3 * 10
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level", LEVELS)
 @pytest.mark.parametrize("source", SOURCES)
 def test_highway_matches_stock_in_short_episodes(level, source):

@@ -10,6 +10,8 @@ from common.metrics import read_metrics
 from services.serial.trainer import SerialTrainer
 from tests.conftest import read_rrd_scalars, small_config
 
+pytestmark = pytest.mark.slow  # about 2,300 env steps of training
+
 
 def run(cfg):
     return SerialTrainer(cfg, quiet=True).run()
