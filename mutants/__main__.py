@@ -20,6 +20,7 @@ import shutil
 import sys
 import tempfile
 import time
+import traceback
 from pathlib import Path
 
 from mutants.catalogue import MUTANTS, Mutant
@@ -65,6 +66,8 @@ def start_pytest(copy: Path, tests: tuple[str, ...] | list[str], log: Path) -> i
             import pytest
             code = int(pytest.main(["-x", "-q", "-m", "not slow", "-p", "no:cacheprovider",
                                     "--basetemp", f"{copy}-tmp", *tests]))
+    except BaseException:  # e.g. a mutant the project cannot even import: caught, and shown
+        traceback.print_exc()
     finally:
         sys.stdout.flush()
         sys.stderr.flush()
