@@ -159,8 +159,8 @@ def test_actors_adopted_newer_weights(cluster):
 
 
 def test_policy_lag_is_positive_and_bounded(cluster):
-    """Rows are acted by weights the learner has since improved on, by at most what the actors'
-    lead and the weights' publishing interval allow."""
+    """Positive: rows are acted by weights the learner has since improved on; small: rate
+    control keeps its running mean within one actor lead plus one weights interval."""
     cfg = json.loads((cluster["run_dir"] / "config.json").read_text())["cluster"]
     bound = cfg["actor_lead"] + cfg["weights_every"]
     summary = json.loads((cluster["run_dir"] / "summary.json").read_text())
