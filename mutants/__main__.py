@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             if code != 0:
                 sys.exit(f"the unmutated tests fail, so no mutant can be judged:\n"
                          f"{logs[pid].read_text()[-3000:]}")
-        print(f"baseline: the {len(tests)} test selections pass unmutated "
+        print(f"baseline: {len(tests)} test file(s) or node(s) pass unmutated "
               f"({time.monotonic() - started:.0f} s)", flush=True)
         todo, missed = list(mutants), []
         running: dict[int, float] = {}
