@@ -110,8 +110,8 @@ class ServiceContext:
         self.started = time.monotonic()
         self.node = Node(self.session, self.keys, service, self.instance, self.status)
         self.run_dir = Path(cfg.runs_dir) / cfg.run_id
-        self.telemetry = Telemetry(self.run_dir, self.name, cfg.run_id, send_blueprint,
-                                   live_url=self.args.live)
+        self.telemetry = Telemetry(self.run_dir, self.name, cfg.run_id,
+                                   cfg if send_blueprint else None, live_url=self.args.live)
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, self._on_signal)
 
@@ -152,7 +152,9 @@ class ServiceContext:
 
     def close(self) -> None:
         reason = self.node.stop_reason or "finished"
-        self.telemetry.close()
-        self.node.close()
-        self.session.close()
+        try:
+            self.telemetry.close()
+        finally:
+            self.node.close()
+            self.session.close()
         self.say(f"stopped ({reason}); dropped payloads: {dict(self.node.drops.counts) or 0}")

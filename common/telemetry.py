@@ -1,37 +1,35 @@
 """Rerun telemetry: each process of a run writes `runs/<run_id>/<process>.rrd` with one shared
 application id and recording id, so `rerun runs/<run_id>/*.rrd` opens them as one recording.
 
-Scalars are logged on the `env_step` timeline under a fixed set of entity paths (ENTITY). Rerun
-0.41 has no log-scale plot axis, so disagreement is also logged as log10(u).
+Scalars are logged on the `env_step` timeline under a fixed set of entity paths (common.layout
+names and colours them). Rerun 0.41 has no log-scale plot axis, so disagreement is also logged
+as log10(u).
+
+`--live URL` also streams to a viewer, on a second stream of the same recording (so the file
+keeps its own blueprint, which opens paused). Without a viewer listening at URL the process
+warns once and records to its file only; a viewer lost mid-run costs at most a bounded flush
+at close, and `close()` never raises.
 """
 
 from __future__ import annotations
 
 import math
+import socket
+import sys
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
 
 import rerun as rr
-import rerun.blueprint as rrb
+
+from common import layout
+from common.config import RunConfig
 
 APPLICATION_ID = "bagsac"
-TIMELINE = "env_step"
-
-
-def blueprint() -> rrb.Blueprint:
-    """The layout of a run: guidance, disagreement, returns, losses, temperatures, throughput."""
-    return rrb.Blueprint(
-        rrb.Grid(
-            rrb.TimeSeriesView(origin="/guidance", name="lambda_t"),
-            rrb.TimeSeriesView(origin="/disagreement", name="log10 disagreement u_t, u_lo, u_hi"),
-            rrb.TimeSeriesView(origin="/returns", name="episode and eval returns"),
-            rrb.TimeSeriesView(origin="/eval", name="eval: collision rate, speed, jerk"),
-            rrb.TimeSeriesView(origin="/loss", name="losses"),
-            rrb.TimeSeriesView(origin="/alpha", name="entropy temperatures"),
-            rrb.TimeSeriesView(origin="/throughput", name="env steps/s, updates/s, policy lag"),
-        ),
-        collapse_panels=True,
-    )
+TIMELINE = layout.TIMELINE
+PROBE_TIMEOUT_S = 1.0  # how long the --live check waits for the viewer's port
+LIVE_FLUSH_S = 2.0  # how long close() waits for a live viewer to take the rest
 
 
 def update_entities(metrics: Mapping[str, float]) -> dict[str, float]:
@@ -41,9 +39,28 @@ def update_entities(metrics: Mapping[str, float]) -> dict[str, float]:
 
 
 def eval_entities(result) -> dict[str, float]:
-    """Entity paths of an evaluation (an `acting.EvalResult`)."""
-    return {"returns/eval": result.mean_return, "eval/collision_rate": result.collision_rate,
+    """Entity paths of an evaluation (an `acting.EvalResult`): the mean return with the min and
+    max over its episodes, collision rate, speed, jerk."""
+    return {"returns/eval": result.mean_return, "returns/eval_min": min(result.returns),
+            "returns/eval_max": max(result.returns),
+            "eval/collision_rate": result.collision_rate,
             "eval/mean_speed": result.mean_speed, "eval/mean_abs_jerk": result.mean_abs_jerk}
+
+
+def guidance_entities(lam: float, u: float | None, calibration: Mapping[str, float]
+                      ) -> dict[str, float]:
+    """lambda_t, log10 u_t with the calibration (u_lo, u_hi or tau) and, once u_lo and u_hi are
+    known, the normalised disagreement clip((u - u_lo)/(u_hi - u_lo), 0, 1) of Eq. 5."""
+    out = {"guidance/lambda": lam}
+    if u is None:
+        return out
+    out["disagreement/log10_u"] = log10_or_nan(u)
+    for key, value in calibration.items():
+        out[f"disagreement/log10_{key}"] = log10_or_nan(value)
+    lo, hi = calibration.get("u_lo"), calibration.get("u_hi")
+    if lo is not None and hi is not None and hi > lo:
+        out["guidance/normalised_u"] = min(max((u - lo) / (hi - lo), 0.0), 1.0)
+    return out
 
 
 def log10_or_nan(x: float) -> float:
@@ -60,29 +77,107 @@ def free_path(run_dir: Path, process: str) -> Path:
     return path
 
 
-class Telemetry:
-    """One process's rerun recording file; optionally also streamed to a live viewer."""
+def viewer_listening(url: str, timeout_s: float = PROBE_TIMEOUT_S) -> str | None:
+    """None when something accepts TCP connections at the URL's host and port, else why not."""
+    parts = urlsplit(url.removeprefix("rerun+"))
+    try:
+        port = parts.port or 9876
+    except ValueError as exc:
+        return str(exc)
+    try:
+        with socket.create_connection((parts.hostname or "127.0.0.1", port), timeout=timeout_s):
+            return None
+    except OSError as exc:
+        return str(exc) or type(exc).__name__
 
-    def __init__(self, run_dir: Path, process: str, recording_id: str, send_blueprint: bool,
-                 live_url: str | None = None):
+
+def warn(process: str, text: str) -> None:
+    print(f"[{process}] telemetry warning: {text}", file=sys.stderr, flush=True)
+
+
+class Telemetry:
+    """One process's rerun recording file; optionally also streamed to a live viewer.
+
+    With `cfg`, this process also sends the run's blueprint and its static parts (the text
+    panel, the lambda_min/lambda_max lines and the warmup marker): the learner and the serial
+    trainer do.
+    """
+
+    def __init__(self, run_dir: Path, process: str, recording_id: str,
+                 cfg: RunConfig | None = None, live_url: str | None = None):
+        self.process = process
         self.path = free_path(Path(run_dir), process)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
-        self.rec.set_log_time_enabled(False)
-        sinks: list = [rr.FileSink(str(self.path))]
+        self.rec = self._stream(recording_id, rr.FileSink(str(self.path)))
+        self.live: rr.RecordingStream | None = None
         if live_url:
-            sinks.append(rr.GrpcSink(live_url))
-        self.rec.set_sinks(*sinks)
-        if send_blueprint:
-            self.rec.send_blueprint(blueprint())
+            why = viewer_listening(live_url)
+            if why is None:
+                self.live = self._stream(recording_id, rr.GrpcSink(live_url))
+            else:
+                warn(process, f"no rerun viewer at {live_url} ({why}); --live is off, "
+                              f"the run goes on and records to {self.path}")
+        self.streams = [s for s in (self.rec, self.live) if s is not None]
+        self.styled: set[str] = set()
+        if cfg is not None:
+            self.rec.send_blueprint(layout.blueprint(cfg, live=False))
+            if self.live is not None:
+                self.live.send_blueprint(layout.blueprint(cfg, live=True))
+            self._log_run_statics(cfg)
+
+    @staticmethod
+    def _stream(recording_id: str, sink: Any) -> rr.RecordingStream:
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+        rec.set_log_time_enabled(False)
+        rec.set_sinks(sink)
+        return rec
+
+    def set_time(self, timeline: str, step: int) -> None:
+        for stream in self.streams:
+            stream.set_time(timeline, sequence=int(step))
+
+    def log(self, entity: str, archetype: Any, static: bool = False) -> None:
+        """Log one archetype on every stream (at the time set last, or static)."""
+        for stream in self.streams:
+            stream.log(entity, archetype, static=static)
 
     def scalars(self, env_step: int, values: dict[str, float]) -> None:
-        """Log each `entity: value` at `env_step`; non-finite values are skipped."""
-        self.rec.set_time(TIMELINE, sequence=int(env_step))
+        """Log each `entity: value` at `env_step`; non-finite values are skipped. An entity's
+        legend name and colour (common.layout) go out, static, the first time it is logged."""
+        self.set_time(TIMELINE, env_step)
         for entity, value in values.items():
             if value is not None and math.isfinite(value):
-                self.rec.log(entity, rr.Scalars(float(value)))
+                if entity not in self.styled:
+                    self.styled.add(entity)
+                    style = layout.series_style(entity)
+                    if style is not None:
+                        self.log(entity, style, static=True)
+                self.log(entity, rr.Scalars(float(value)))
+
+    def _log_run_statics(self, cfg: RunConfig) -> None:
+        """The text panel; lambda_min and lambda_max as lines over the run and a vertical
+        marker at the end of the warmup, for the schedules that have them."""
+        g, total = cfg.guidance, cfg.train.total_steps
+        self.log("about", rr.TextDocument(layout.about_text(cfg), media_type="text/markdown"),
+                 static=True)
+        if g.mode in layout.BOUNDED_SCHEDULES:
+            for step in (0, total):
+                self.scalars(step, {"guidance/lambda_min": g.lambda_min,
+                                    "guidance/lambda_max": g.lambda_max})
+        if g.mode in layout.WARMUP_SCHEDULES:
+            for value in (0.0, 1.0):  # two values at one step: a vertical line at W
+                self.scalars(g.warmup_steps, {"guidance/warmup_end": value})
 
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        """Flush and close every stream; a failure (a lost viewer) is a warning, not an error."""
+        for stream, timeout in ((self.live, LIVE_FLUSH_S), (self.rec, 30.0)):
+            if stream is None:
+                continue
+            try:
+                stream.flush(timeout_sec=timeout)
+            except Exception as exc:  # noqa: BLE001 - the run's results matter more
+                warn(self.process, f"flush failed ({exc}); the viewer may lack the end of the run")
+            try:
+                stream.disconnect()
+            except Exception as exc:  # noqa: BLE001
+                warn(self.process, f"disconnect failed ({exc})")

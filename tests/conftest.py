@@ -66,3 +66,30 @@ def cluster_up_argv(runs: Path, run_id: str, port: int, steps: int, seed: int,
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+def read_rrd_blueprint(path: Path) -> tuple[dict[str, dict], dict]:
+    """The blueprint a .rrd carries: view name -> its fields (class, origin, contents query,
+    time-axis view range, visible time ranges, scalar-axis range, legend), and the time
+    panel's fields."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    fields: dict[str, dict] = {}
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store).to_chunks():
+            table = chunk.to_record_batch().to_pydict()
+            parts = str(chunk.entity_path).strip("/").split("/")
+            key = "/".join(parts[:2])
+            for column, values in table.items():
+                if ":" in column and values and values[-1] is not None:
+                    fields.setdefault(key, {})[column.split(":", 1)[1]] = values[-1]
+    views = {}
+    for key, view in fields.items():
+        if key.startswith("view/") and "display_name" in view:
+            views[view["display_name"][0]] = {
+                "class": view["class_identifier"][0], "origin": view["space_origin"][0],
+                "contents": view.get("query"), "view_range": view.get("view_range", [None])[0],
+                "time_ranges": view.get("ranges"), "range": view.get("range", [None])[0],
+                "legend_visible": view.get("visible", [True])[0], "corner": view.get("corner")}
+    return views, fields.get("time_panel", {})

@@ -32,7 +32,7 @@ KILLED_LOGGER = """
 import os, sys, time
 from pathlib import Path
 from common import telemetry
-tel = telemetry.Telemetry(Path(sys.argv[1]), "actor-0", "flush-test", send_blueprint=False)
+tel = telemetry.Telemetry(Path(sys.argv[1]), "actor-0", "flush-test")
 for t in range(1000):
     tel.scalars(t, {"returns/episode": float(t)})
     time.sleep(0.001)

@@ -145,7 +145,7 @@ class ActorService:
                                  **asdict(finished)})
                     ctx.telemetry.scalars(step, {
                         f"returns/episode/{ctx.name}": finished.episode_return,
-                        f"returns/crashed/{ctx.name}": float(finished.crashed)})
+                        f"episodes/crashed/{ctx.name}": float(finished.crashed)})
             if len(pending) >= cfg.cluster.publish_every:
                 self._publish(pending)
                 pending = []

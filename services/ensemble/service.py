@@ -14,7 +14,7 @@ from typing import Any
 
 from common import builder, checkpoint
 from common.service import WAIT_NOTICE_S, ServiceContext
-from common.telemetry import log10_or_nan
+from common.telemetry import guidance_entities
 
 
 class EnsembleService:
@@ -49,10 +49,7 @@ class EnsembleService:
             lam = self.schedule(self.env_step - self.warmup_origin, u)
             calib = self.schedule.calibration()
             self.ensemble.train_step()
-            scalars = {"guidance/lambda": lam, "disagreement/log10_u": log10_or_nan(u)}
-            for key, value in calib.items():
-                scalars[f"disagreement/log10_{key}"] = log10_or_nan(value)
-            ctx.telemetry.scalars(self.env_step, scalars)
+            ctx.telemetry.scalars(self.env_step, guidance_entities(lam, u, calib))
             self.last = {"lambda": lam, "u": u, "u_lo": calib.get("u_lo"), "u_hi": calib.get("u_hi")}
             self.env_step += 1
             every = cfg.train.checkpoint_every

@@ -23,7 +23,7 @@ from common.faults import RunFailed, check_finite_losses
 from common.gsac import to_tensors
 from common.metrics import MetricsWriter
 from common.rate import UpdateRatio
-from common.telemetry import Telemetry, eval_entities, log10_or_nan, update_entities
+from common.telemetry import Telemetry, eval_entities, guidance_entities, update_entities
 
 
 def write_config(run_dir: Path, cfg: RunConfig) -> None:
@@ -65,8 +65,7 @@ class SerialTrainer:
                                      resume_at=saved["metrics_bytes"] if saved else None)
         if saved:
             self._restore(saved)
-        self.telemetry = Telemetry(self.run_dir, "serial", cfg.run_id, send_blueprint=True,
-                                   live_url=live_url)
+        self.telemetry = Telemetry(self.run_dir, "serial", cfg.run_id, cfg, live_url=live_url)
 
     def _disagreement(self, transition: dict[str, Any]) -> float | None:
         if self.ensemble is None:
@@ -115,8 +114,8 @@ class SerialTrainer:
             self.last_episode = finished
             self.metrics.write("episode", t, **asdict(finished))
             self.telemetry.scalars(t, {"returns/episode": finished.episode_return,
-                                       "returns/episode_length": finished.length,
-                                       "returns/crashed": float(finished.crashed)})
+                                       "episodes/length": finished.length,
+                                       "episodes/crashed": float(finished.crashed)})
         if tr.eval_episodes and (t + 1) % tr.eval_every == 0:
             eval_start = time.monotonic()
             self.last_eval = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg))
@@ -182,17 +181,14 @@ class SerialTrainer:
             "run_dir": str(self.run_dir),
         }
         self.metrics.write("summary", steps, **summary)
-        self.close()
-        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        try:
+            self.close()
+        finally:
+            (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return summary
 
     def _log_step(self, t: int, values: dict[str, Any], losses: Mapping[str, float]) -> None:
-        scalars = {"guidance/lambda": values["lambda"]}
-        if values["u"] is not None:
-            scalars["disagreement/log10_u"] = log10_or_nan(values["u"])
-            for key in ("u_lo", "u_hi"):
-                if key in values:
-                    scalars[f"disagreement/log10_{key}"] = log10_or_nan(values[key])
+        scalars = guidance_entities(values["lambda"], values["u"], self.schedule.calibration())
         if t % self.cfg.train.log_every == 0:
             scalars.update(update_entities(losses))
             if "ensemble_loss" in values:
