@@ -7,6 +7,7 @@ on odd steps; vanilla SAC has only the control actor and its transitions carry n
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -15,6 +16,9 @@ from torch import nn
 from common.config import ACTION_DIM, RunConfig
 from common.networks import SquashedGaussianActor
 from common.pomdp import PomdpEnv
+
+if TYPE_CHECKING:
+    from common.scene import SceneLogger
 
 
 class ActingPolicy:
@@ -171,24 +175,33 @@ class EvalResult:
     returns: list[float]
 
 
-def evaluate(policy: ActingPolicy, env: PomdpEnv, cfg: RunConfig, base_seed: int) -> EvalResult:
+def evaluate(policy: ActingPolicy, env: PomdpEnv, cfg: RunConfig, base_seed: int,
+             scene: SceneLogger | None = None, label: int = 0) -> EvalResult:
     """Run `train.eval_episodes` episodes of the deterministic control actor on o_t only.
 
     Episode i is seeded `base_seed + i` (traffic, occlusion and noise), so every checkpoint of a
-    run is scored on the same scenarios.
+    run is scored on the same scenarios. With `scene`, the first episode is logged as a driving
+    scene of the evaluation at env step `label`.
     """
     tracker = episode_tracker(env, cfg)
     episodes: list[EpisodeStats] = []
     for i in range(cfg.train.eval_episodes):
         _, history = env.reset(seed=base_seed + i)
+        logging = scene is not None and i == 0
+        if logging:
+            scene.begin(env, label)
         while True:
             action = policy.act(history, deterministic=True)
             out = env.step(action)
+            if logging:
+                scene.frame(env, action, out)
             tracker.add(action, out.reward, out.speed)
             history = out.history
             if out.terminated or out.truncated:
                 episodes.append(tracker.finish(out.crashed))
                 break
+        if logging:
+            scene.end()
     returns = [e.episode_return for e in episodes]
     return EvalResult(
         mean_return=float(np.mean(returns)), std_return=float(np.std(returns)),

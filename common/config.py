@@ -130,6 +130,7 @@ class TrainConfig:
     progress_every: int = 500
     torch_threads: int = 1
     checkpoint_every: int = 5_000  # env steps between checkpoints (0: none); resume from the last
+    eval_scene: bool = True  # log the first episode of each evaluation as a driving scene (rerun)
 
 
 @dataclass

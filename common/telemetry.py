@@ -136,6 +136,11 @@ class Telemetry:
         for stream in self.streams:
             stream.set_time(timeline, sequence=int(step))
 
+    def send_columns(self, entity: str, indexes: list, columns: Any) -> None:
+        """Send many rows of one entity at once (rerun's columnar API) on every stream."""
+        for stream in self.streams:
+            stream.send_columns(entity, indexes, columns)
+
     def log(self, entity: str, archetype: Any, static: bool = False) -> None:
         """Log one archetype on every stream (at the time set last, or static)."""
         for stream in self.streams:

@@ -22,6 +22,7 @@ from common import builder
 from common.acting import EnvLoop, evaluate
 from common.bus import AliveSet
 from common.rate import UpdateRatio
+from common.scene import scene_logger
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
 from common.telemetry import eval_entities
 
@@ -56,6 +57,7 @@ class ActorService:
         else:
             self.snapshots = ctx.node.inbox(ctx.keys.eval_snapshots, ctx.schemas.weights)
             self.eval_env = builder.make_eval_env(cfg)
+            self.scene = scene_logger(cfg, ctx.telemetry)
             self.eval_tx = ctx.node.publisher(ctx.keys.eval, lossless=True)
         ctx.ready()
 
@@ -175,7 +177,8 @@ class ActorService:
             label, version = snapshot[0].scalars["env_step"], snapshot[0].scalars["policy_version"]
             load_policy_state(self.policy, snapshot[0].arrays, version)
             started = time.monotonic()
-            result = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg))
+            result = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg),
+                              self.scene, label=label)
             fields = asdict(result)
             returns = np.asarray(fields.pop("returns"), dtype=np.float64)
             ctx.publish(self.eval_tx, ctx.schemas.eval,

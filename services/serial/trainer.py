@@ -23,6 +23,7 @@ from common.faults import RunFailed, check_finite_losses
 from common.gsac import to_tensors
 from common.metrics import MetricsWriter
 from common.rate import UpdateRatio
+from common.scene import scene_logger
 from common.telemetry import Telemetry, eval_entities, guidance_entities, update_entities
 
 
@@ -66,6 +67,7 @@ class SerialTrainer:
         if saved:
             self._restore(saved)
         self.telemetry = Telemetry(self.run_dir, "serial", cfg.run_id, cfg, live_url=live_url)
+        self.scene = scene_logger(cfg, self.telemetry)
 
     def _disagreement(self, transition: dict[str, Any]) -> float | None:
         if self.ensemble is None:
@@ -118,7 +120,8 @@ class SerialTrainer:
                                        "episodes/crashed": float(finished.crashed)})
         if tr.eval_episodes and (t + 1) % tr.eval_every == 0:
             eval_start = time.monotonic()
-            self.last_eval = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg))
+            self.last_eval = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg),
+                                      self.scene, label=t + 1)
             self.eval_seconds += time.monotonic() - eval_start
             self.metrics.write("eval", t + 1, policy_version=self.learner.updates,
                                **asdict(self.last_eval))
