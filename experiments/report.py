@@ -127,6 +127,12 @@ class Index:
         return sorted((v for m, lv, v in self.groups if (m, lv) == (method, level)),
                       key=lambda v: (v != (), repr(v)))
 
+    def first(self, method: str, level: str) -> Run | None:
+        """The first seed's run of the preset (the one a trace plot draws)."""
+        runs = self.groups.get((method, level, ()), [])
+        self.used.update(r.run_id for r in runs[:1])
+        return runs[0] if runs else None
+
     def take_used(self) -> list[str]:
         used, self.used = sorted(self.used), set()
         return used
@@ -441,18 +447,18 @@ def trace_series(ix: Index, level: str, methods, column: str) -> Series:
     """The first seed's trace column of each method, as a moving average."""
     series = []
     for m in methods:
-        runs = ix.get(m, level)
-        data = runs[0].column(column) if runs else np.empty((0, 2))
+        run = ix.first(m, level)
+        data = run.column(column) if run else np.empty((0, 2))
         if len(data):
             window = max(len(data) // 200, 1)
-            series.append((f"{m} (s{runs[0].seed})", smooth(data[:, 0], window),
+            series.append((f"{m} (s{run.seed})", smooth(data[:, 0], window),
                            smooth(data[:, 1], window), None))
     return series
 
 
-def plot_panels(title: str, panels: dict[str, Series], ylabel: str, path: Path,
-                log: bool = False) -> Path | None:
-    """One panel per level that has data (None when none has); legends below the axes."""
+def figure(title: str, panels: dict[str, Series], ylabel: str, log: bool = False):
+    """One panel per level that has data (None when none has): each with a title, axis labels
+    with units and a legend below the axes, where it covers no data."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -469,41 +475,50 @@ def plot_panels(title: str, panels: dict[str, Series], ylabel: str, path: Path,
             line, = ax.plot(x, y, label=label)
             if band is not None:
                 ax.fill_between(x, y - band, y + band, alpha=0.15, color=line.get_color())
-        ax.set_title(level)
+        ax.set_title(f"POMDP level: {level}")
         ax.set_xlabel("env step (steps)")
         ax.set_ylabel(ylabel)
         if log:
             ax.set_yscale("log")
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2,
                   frameon=False)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def plot_all(ix: Index, levels, setting_name: str, episodes: int, out: Path) -> list[Path]:
+def plot_all(ix: Index, levels, setting_name: str, episodes: int, out: Path
+             ) -> list[tuple[Path, list[str]]]:
+    """The plots that have data, each with the ids of the runs drawn in it."""
+    import matplotlib.pyplot as plt
+
     def per_level(make: Callable[[str], Series]) -> dict[str, Series]:
         return {lv: make(lv) for lv in levels}
 
     plots = [
         (f"Learning curves, mean ± std over seeds\n{setting_name}",
-         per_level(lambda lv: learning_curves(ix, lv)),
+         lambda: per_level(lambda lv: learning_curves(ix, lv)),
          f"eval return (reward, mean of {episodes} episodes)", "learning_curves", False),
         (f"lambda_t (moving average)\n{setting_name}",
-         per_level(lambda lv: trace_series(ix, lv, ("bagsac", "threshold", "linear",
-                                                     "bagsac-state"), "lambda")),
+         lambda: per_level(lambda lv: trace_series(ix, lv, ("bagsac", "threshold", "linear",
+                                                             "bagsac-state"), "lambda")),
          "lambda_t (weight, unitless)", "lambda", False),
         (f"Ensemble disagreement u_t (log scale, moving average)\n{setting_name}",
-         per_level(lambda lv: trace_series(ix, lv, ("gsac", "bagsac", "threshold",
-                                                     "bagsac-state"), "u")),
+         lambda: per_level(lambda lv: trace_series(ix, lv, ("gsac", "bagsac", "threshold",
+                                                             "bagsac-state"), "u")),
          "u_t (obs units²)", "disagreement", True),
         (f"lambda_t, ensemble target obs vs state (moving average)\n{setting_name}",
-         per_level(lambda lv: trace_series(ix, lv, ("bagsac", "bagsac-state"), "lambda")),
+         lambda: per_level(lambda lv: trace_series(ix, lv, ("bagsac", "bagsac-state"), "lambda")),
          "lambda_t (weight, unitless)", "target_lambda", False),
     ]
-    paths = [plot_panels(title, panels, ylabel, out / f"{name}.png", log)
-             for title, panels, ylabel, name, log in plots]
-    return [p for p in paths if p is not None]
+    done = []
+    for title, panels, ylabel, name, log in plots:
+        ix.take_used()
+        fig = figure(title, panels(), ylabel, log)
+        drawn = ix.take_used()
+        if fig is not None:
+            fig.savefig(out / f"{name}.png", dpi=110)
+            plt.close(fig)
+            done.append((out / f"{name}.png", drawn))
+    return done
 
 
 # ----------------------------------------------------------------------------- main
@@ -539,8 +554,9 @@ def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False)
             slug = "".join(c if c.isalnum() else "_" for c in table.title.lower()).strip("_")[:60]
             table.write_csv(setting_dir / f"{i:02d}_{slug}.csv")
         if plots:
-            for path in plot_all(ix, PAPER_LEVELS, name, episodes, setting_dir):
-                parts.append(f"![{path.stem}]({path.relative_to(out)})\n")
+            for path, drawn in plot_all(ix, PAPER_LEVELS, name, episodes, setting_dir):
+                parts.append(f"![{path.stem}]({path.relative_to(out)})\n\n"
+                             f"Runs ({len(drawn)}): {', '.join(drawn)}\n")
     text = "\n".join(parts)
     (out / "report.md").write_text(text)
     return text

@@ -199,3 +199,32 @@ def test_plots_leave_out_panels_without_data(tmp_path):
     assert set(pngs) == {"learning_curves.png"}  # the lambda and u plots have no data at all
     height, width = imread(pngs["learning_curves.png"]).shape[:2]
     assert width < 1.5 * height  # one panel (severe), not three
+
+
+def test_every_plot_has_titles_units_and_a_legend_off_the_data(tmp_path):
+    from experiments.report import Index, figure, learning_curves, trace_series
+    from experiments.runs import scan
+    write_run(tmp_path, "bagsac", "mild", 42, [10.0, 20.0, 30.0], lambdas=[0.5, 0.3, 0.1])
+    write_run(tmp_path, "sac", "mild", 42, [5.0, 15.0, 25.0])
+    ix = Index(scan(tmp_path))
+    for panels, ylabel in (({"mild": learning_curves(ix, "mild"), "severe": []}, "return (reward)"),
+                           ({"mild": trace_series(ix, "mild", ("bagsac",), "lambda")},
+                            "lambda_t (weight, unitless)")):
+        fig = figure("a title", panels, ylabel)
+        fig.canvas.draw()
+        assert fig._suptitle.get_text() == "a title" and len(fig.axes) == 1  # severe: no data
+        for ax in fig.axes:
+            assert ax.get_title() == "POMDP level: mild"
+            assert ax.get_xlabel() == "env step (steps)" and "(" in ax.get_ylabel()
+            legend, plot = ax.get_legend(), ax.get_window_extent()
+            assert legend.get_texts() and legend.get_window_extent().y1 <= plot.y0  # below
+
+
+def test_the_report_names_the_runs_of_each_plot(tmp_path):
+    write_run(tmp_path, "bagsac", "mild", 42, [10.0, 20.0, 30.0], lambdas=[0.5, 0.3, 0.1])
+    write_run(tmp_path, "bagsac", "mild", 123, [12.0, 22.0, 32.0], lambdas=[0.5, 0.2, 0.1])
+    text = report(tmp_path, tmp_path / "o")
+    after = {Path(line.split("(")[1].rstrip(")")).name: text.split(line, 1)[1].split("\n")[2]
+             for line in text.splitlines() if line.startswith("![")}
+    assert after["learning_curves.png"] == "Runs (2): bagsac-mild-s123, bagsac-mild-s42"
+    assert after["lambda.png"] == "Runs (1): bagsac-mild-s42"  # the trace plots draw one seed
