@@ -80,7 +80,8 @@ def series_style(entity: str) -> rr.SeriesLines | rr.SeriesPoints | None:
             return None
     if kind == "points":
         return rr.SeriesPoints(names=name, colors=colour, marker_sizes=2.0)
-    return rr.SeriesLines(names=name, colors=colour, widths=1.5)
+    # no averaging of values that share a pixel: the warmup marker is two values at one step
+    return rr.SeriesLines(names=name, colors=colour, widths=1.5, aggregation_policy="Off")
 
 
 def _series(name: str, contents: list[str], total: int, legend: str | None = "RightTop",
@@ -150,24 +151,28 @@ def blueprint(cfg: RunConfig, live: bool) -> rrb.Blueprint:
     """The run's layout: the story first (returns, guidance, disagreement, eval metrics, text),
     then losses, throughput and the driving scene."""
     total, g = cfg.train.total_steps, cfg.guidance
-    lam_top = max(g.lambda_max, g.lambda_fixed) * 1.4 or 1.0
+    lam_top = max(g.lambda_max, g.lambda_fixed) * 1.1 or 1.0
     story = rrb.Horizontal(
         rrb.Vertical(
             _series("returns per episode (training actors) and eval mean, min, max",
                     ["/returns/episode/**", "/returns/eval", "/returns/eval_min",
                      "/returns/eval_max"], total, legend="LeftTop"),
             rrb.Horizontal(
-                _series("lambda_t (distillation weight)", ["/guidance/**",
-                        "- /guidance/normalised_u"], total, y_range=(0.0, lam_top)),
-                _series("normalised disagreement clip((u-u_lo)/(u_hi-u_lo), 0, 1)",
-                        ["/guidance/normalised_u", "/guidance/warmup_end"], total,
-                        y_range=(-0.02, 1.4))),
+                _series("lambda_t (blue; learner's: orange) between lambda_min and lambda_max "
+                        "(grey); end of warmup (red)", ["/guidance/**",
+                        "- /guidance/normalised_u"], total, legend=None,
+                        y_range=(-0.02, lam_top)),
+                _series("normalised disagreement clip((u-u_lo)/(u_hi-u_lo), 0, 1) (purple); "
+                        "end of warmup (red)", ["/guidance/normalised_u",
+                                                "/guidance/warmup_end"], total, legend=None,
+                        y_range=(-0.02, 1.05))),
             _series("log10 disagreement u_t (Eq. 4) with u_lo and u_hi",
                     ["/disagreement/**"], total, legend="LeftBottom"),
             rrb.Horizontal(
-                _series("eval collision rate (fraction of episodes)",
-                        ["/eval/collision_rate", "/episodes/crashed/**"], total,
-                        y_range=(-0.02, 1.4)),
+                _series("eval collision rate (fraction of episodes, red); training episodes "
+                        "that crashed (1) or not (0), grey dots",
+                        ["/eval/collision_rate", "/episodes/crashed/**"], total, legend=None,
+                        y_range=(-0.05, 1.05)),
                 _series("eval mean speed [m/s]", ["/eval/mean_speed"], total, legend=None),
                 _series("eval mean |jerk| [m/s^3]", ["/eval/mean_abs_jerk"], total,
                         legend=None)),
@@ -190,17 +195,18 @@ def blueprint(cfg: RunConfig, live: bool) -> rrb.Blueprint:
         _series("lag: policy [updates], lambda [env steps]",
                 ["/throughput/policy_lag", "/throughput/lambda_lag"], total),
         name="throughput")
-    scene = rrb.Horizontal(
-        rrb.Spatial2DView(origin="/scene/road", name="driving scene (metres, ego frame)",
-                          visual_bounds=rrb.VisualBounds2D(x_range=(-60.0, 140.0),
-                                                           y_range=(-10.0, 22.0))),
-        rrb.Vertical(
+    scene = rrb.Vertical(
+        rrb.Spatial2DView(origin="/scene/road", name="driving scene (metres, ego frame; switch "
+                          f"the timeline to {SCENE_TIMELINE} to scrub an evaluation episode)",
+                          visual_bounds=rrb.VisualBounds2D(x_range=(-30.0, 90.0),
+                                                           y_range=(-8.0, 20.0))),
+        rrb.Horizontal(
             rrb.TextDocumentView(origin="/scene/info", name="this frame"),
             rrb.TimeSeriesView(origin="/scene", contents=["/scene/reward", "/scene/action/**"],
-                               name=f"reward and action per frame ({SCENE_TIMELINE})",
-                               plot_legend=rrb.PlotLegend(corner="LeftBottom")),
-            row_shares=[1, 2]),
-        column_shares=[3, 1], name="driving scene")
+                               name="reward (blue), acceleration (orange), steering (green) "
+                                    "per frame", plot_legend=rrb.PlotLegend(visible=False)),
+            column_shares=[1, 2]),
+        row_shares=[2, 1], name="driving scene")
     return rrb.Blueprint(
         rrb.Tabs(story, losses, throughput, scene, active_tab=0),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),

@@ -34,12 +34,13 @@ def test_blueprint_tells_the_story_over_the_whole_run(cfg, tmp_path):
     expected = {  # view name -> entity paths it shows
         "returns per episode (training actors) and eval mean, min, max":
             ["/returns/episode/**", "/returns/eval", "/returns/eval_min", "/returns/eval_max"],
-        "lambda_t (distillation weight)": ["/guidance/**", "- /guidance/normalised_u"],
-        "normalised disagreement clip((u-u_lo)/(u_hi-u_lo), 0, 1)":
+        "lambda_t (blue; learner's: orange) between lambda_min and lambda_max (grey); end of "
+        "warmup (red)": ["/guidance/**", "- /guidance/normalised_u"],
+        "normalised disagreement clip((u-u_lo)/(u_hi-u_lo), 0, 1) (purple); end of warmup (red)":
             ["/guidance/normalised_u", "/guidance/warmup_end"],
         "log10 disagreement u_t (Eq. 4) with u_lo and u_hi": ["/disagreement/**"],
-        "eval collision rate (fraction of episodes)": ["/eval/collision_rate",
-                                                       "/episodes/crashed/**"],
+        "eval collision rate (fraction of episodes, red); training episodes that crashed (1) "
+        "or not (0), grey dots": ["/eval/collision_rate", "/episodes/crashed/**"],
         "eval mean speed [m/s]": ["/eval/mean_speed"],
         "eval mean |jerk| [m/s^3]": ["/eval/mean_abs_jerk"],
         "critic loss and mean Q": ["/loss/critic_loss", "/loss/q_mean"],
@@ -59,9 +60,12 @@ def test_blueprint_tells_the_story_over_the_whole_run(cfg, tmp_path):
     every_series = [v for v in views.values() if v["class"] == "TimeSeries"
                     and v["origin"] == "/"]
     assert all(v["view_range"] == {"start": 0, "end": STEPS} for v in every_series)
-    assert views["eval collision rate (fraction of episodes)"]["range"] == [-0.02, 1.4]
+    assert views["eval mean speed [m/s]"]["range"] is None  # its own scale
+    assert all(v["range"] == [-0.02, 1.05] for name, v in views.items()
+               if name.startswith("normalised disagreement"))
     assert not views["eval mean speed [m/s]"]["legend_visible"]  # one series: no legend
-    assert views["driving scene (metres, ego frame)"]["class"] == "2D"
+    scene = next(v for name, v in views.items() if name.startswith("driving scene"))
+    assert scene["class"] == "2D" and scene["origin"] == "/scene/road"
     assert views["what lambda_t and u_t are; this run"]["origin"] == "/about"
     assert time_panel["timeline"] == ["env_step"] and time_panel["play_state"] == [1]  # paused
 
