@@ -180,7 +180,8 @@ def blueprint(cfg: RunConfig, live: bool) -> rrb.Blueprint:
         rrb.TextDocumentView(origin="/about", name="what lambda_t and u_t are; this run"),
         column_shares=[4, 1], name="story")
     losses = rrb.Grid(
-        _series("critic loss and mean Q", ["/loss/critic_loss", "/loss/q_mean"], total),
+        _series("critic loss and mean Q", ["/loss/critic_loss", "/loss/q_mean"], total,
+                legend="LeftTop"),  # Q rises to the right
         _series("actor losses", ["/loss/guiding_loss", "/loss/control_loss"], total),
         _series("distillation: D loss and ||pi_c - D||^2",
                 ["/loss/distill_loss", "/loss/distill_gap"], total),
