@@ -23,6 +23,7 @@ from common.acting import EnvLoop, EvalResult, evaluate
 from common.bus import AliveSet
 from common.intake import actor_share
 from common.rate import UpdateRatio
+from common.scene import scene_logger
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
 from common.telemetry import eval_entities
 from common.wire import Message
@@ -51,6 +52,7 @@ def eval_message(snapshot: dict[str, Any], result: EvalResult, seconds: float
     returns = np.asarray(fields.pop("returns"), dtype=np.float64)
     return ({"env_step": snapshot["env_step"], "policy_version": snapshot["policy_version"],
              "seconds": seconds, **fields}, {"returns": returns})
+
 
 LATEST = 2  # ring size of the latest-only inboxes (weights, progress)
 
@@ -90,6 +92,7 @@ class ActorService:
             self.snapshots = ctx.node.inbox(ctx.keys.eval_snapshots, ctx.schemas.weights,
                                             max(cfg.cluster.inbox_capacity, evals))
             self.eval_env = builder.make_eval_env(cfg)
+            self.scene = scene_logger(cfg, ctx.telemetry)
             self.eval_tx = ctx.node.publisher(ctx.keys.eval, lossless=True)
         ctx.ready()
 
@@ -181,7 +184,7 @@ class ActorService:
                                  **asdict(finished)})
                     ctx.telemetry.scalars(step, {
                         f"returns/episode/{ctx.name}": finished.episode_return,
-                        f"returns/crashed/{ctx.name}": float(finished.crashed)})
+                        f"episodes/crashed/{ctx.name}": float(finished.crashed)})
             if len(pending) >= cfg.cluster.publish_every:
                 self._publish(pending)
                 pending = []
@@ -211,7 +214,8 @@ class ActorService:
             label, version = snapshot[0].scalars["env_step"], snapshot[0].scalars["policy_version"]
             load_policy_state(self.policy, snapshot[0].arrays, version)
             started = time.monotonic()
-            result = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg))
+            result = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg),
+                              self.scene, label=label)
             ctx.publish(self.eval_tx, ctx.schemas.eval,
                         *eval_message(snapshot[0].scalars, result, time.monotonic() - started))
             ctx.telemetry.scalars(label, eval_entities(result))

@@ -19,7 +19,7 @@ from common import builder, checkpoint
 from common.guidance import Schedule
 from common.intake import Intake, actor_names
 from common.service import WAIT_NOTICE_S, ServiceContext
-from common.telemetry import log10_or_nan
+from common.telemetry import guidance_entities
 
 
 def score_rows(u_batch: np.ndarray, env_step: int, total_steps: int, warmup_origin: int,
@@ -67,10 +67,7 @@ class EnsembleService:
                                     self.warmup_origin, self.schedule):
             calib = self.schedule.calibration()
             self.ensemble.train_step()
-            scalars = {"guidance/lambda": lam, "disagreement/log10_u": log10_or_nan(u)}
-            for key, value in calib.items():
-                scalars[f"disagreement/log10_{key}"] = log10_or_nan(value)
-            ctx.telemetry.scalars(self.env_step, scalars)
+            ctx.telemetry.scalars(self.env_step, guidance_entities(lam, u, calib))
             self.last = {"lambda": lam, "u": u, "u_lo": calib.get("u_lo"), "u_hi": calib.get("u_hi")}
             self.env_step += 1
             every = cfg.train.checkpoint_every
