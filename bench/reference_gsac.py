@@ -16,15 +16,12 @@ from torch import nn
 from common import losses
 from common.config import ACTION_DIM, RunConfig
 from common.gsac import Temperature
-from common.networks import MLP, DistillationNet, SquashedGaussianActor, TwinCritic
+from common.networks import DistillationNet, SquashedGaussianActor, TwinCritic
 
 
-def stock_layers(module: nn.Module) -> None:
-    """Give `module` the networks as first written: stock autograd's layer-by-layer graph and
-    out-of-place ReLUs (same values)."""
+def out_of_place_relus(module: nn.Module) -> None:
+    """Give `module` the out-of-place ReLUs the networks first had (same values)."""
     for m in module.modules():
-        if isinstance(m, MLP):
-            m.fused = False
         if isinstance(m, nn.ReLU):
             m.inplace = False
 
@@ -71,7 +68,7 @@ class ReferenceGSACLearner:
         self.optimizers = {name: torch.optim.Adam(m.parameters(), lr=sac.lr, fused=True)
                            for name, m in modules.items()}
         for m in (*modules.values(), self.critic_target):
-            stock_layers(m)
+            out_of_place_relus(m)
         self.updates = 0
 
     @staticmethod

@@ -213,25 +213,20 @@ class GSACLearner:
         gradient of the sum w.r.t. the actor parameters is each one's own gradient, and the
         critic, whose parameters are not among them, gets none.
         """
+        critic_x = self._critic_x(batch)
         metrics: dict[str, torch.Tensor] = {}
         terms: list[torch.Tensor] = []
         if self.guided:
-            # Guiding actor: max-entropy objective on the full state (Eq. 2). The critic scores
-            # both actors' actions in one pass over the stacked batch.
+            # Guiding actor: max-entropy objective on the full state (Eq. 2).
             g_action, g_logp, _ = self.guiding(batch["state"])
-            c_action, c_logp, c_mean = self.control(batch["history"])
-            state = batch["state"]
-            q1, q2 = self.critic(torch.cat([state, state]), torch.cat([g_action, c_action]),
-                                 frozen=True)
-            g_q, c_q = torch.min(q1, q2).split(state.shape[0])
+            g_q = torch.min(*self.critic(critic_x, g_action))
             guiding_loss = losses.max_entropy_actor_loss(g_q, g_logp, self.guiding_temp.alpha)
             terms += [guiding_loss, self.guiding_temp.loss(g_logp)]
             metrics["guiding_loss"] = guiding_loss.detach()
-        else:
-            c_action, c_logp, c_mean = self.control(batch["history"])
-            c_q = torch.min(*self.critic(batch["history"], c_action, frozen=True))
 
         # Control actor on h_t, with the lambda-weighted distillation term (Eq. 3 / 6).
+        c_action, c_logp, c_mean = self.control(batch["history"])
+        c_q = torch.min(*self.critic(critic_x, c_action))
         alpha_c = self.control_temp.alpha
         if self.guided:
             control_loss = losses.control_actor_loss(c_q, c_logp, alpha_c, c_mean, distilled, lam)

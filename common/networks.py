@@ -11,81 +11,18 @@ from torch import nn
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
 
-class _FusedMLPFunction(torch.autograd.Function):
-    """Linear-ReLU-...-Linear as one autograd node, with the backward written out.
-
-    Forward and backward run the very kernels autograd runs for the layer-by-layer graph
-    (addmm; grad @ W, grad^T @ x, grad.sum(0), threshold_backward), on the same operands, so
-    the results are bit-identical; what goes is the engine's bookkeeping of ~3 nodes a layer.
-    Inputs: x, then (weight, bias) per layer; weights passed detached take no gradient.
-    """
-
-    @staticmethod
-    def forward(ctx, x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:
-        layers = len(params) // 2
-        inputs = [x]  # each layer's input; after the first, a ReLU's output
-        h = x
-        for i in range(layers):
-            h = torch.addmm(params[2 * i + 1], h, params[2 * i].t())
-            if i < layers - 1:
-                h.relu_()
-                inputs.append(h)
-        ctx.save_for_backward(*inputs, *params[0::2])
-        return h
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
-        saved = ctx.saved_tensors
-        layers = len(saved) // 2
-        inputs, weights = saved[:layers], saved[layers:]
-        needs = ctx.needs_input_grad
-        grads: list[torch.Tensor | None] = [None] * (1 + 2 * layers)
-        for i in reversed(range(layers)):
-            if needs[1 + 2 * i]:
-                grads[1 + 2 * i] = grad.t().mm(inputs[i])
-            if needs[2 + 2 * i]:
-                grads[2 + 2 * i] = grad.sum(0)
-            if i > 0:
-                grad = torch.ops.aten.threshold_backward(grad.mm(weights[i]), inputs[i], 0)
-            elif needs[0]:
-                grads[0] = grad.mm(weights[0])
-        return tuple(grads)
-
-
-class MLP(nn.Sequential):
+def mlp(in_dim: int, out_dim: int, hidden: int, layers: int) -> nn.Sequential:
     """`layers` hidden ReLU layers of width `hidden`, then a linear output.
 
-    With gradients on, the whole MLP is one autograd node (`_FusedMLPFunction`); `frozen=True`
-    lets gradients reach the input but not the weights (an actor's loss through the critic).
-    `fused = False` gives stock autograd's layer-by-layer graph (the reference update).
+    The ReLUs work in place on their linear layer's fresh output: the same values, one
+    128 KB buffer (at batch 256) less to allocate and write per layer.
     """
-
-    fused = True
-
-    def __init__(self, in_dim: int, out_dim: int, hidden: int, layers: int):
-        dims = [in_dim] + [hidden] * layers
-        modules: list[nn.Module] = []
-        for a, b in zip(dims[:-1], dims[1:]):
-            modules += [nn.Linear(a, b), nn.ReLU(inplace=True)]
-        modules.append(nn.Linear(dims[-1], out_dim))
-        super().__init__(*modules)
-        self.linears = [m for m in modules if isinstance(m, nn.Linear)]
-
-    def forward(self, x: torch.Tensor, frozen: bool = False) -> torch.Tensor:
-        if self.fused and torch.is_grad_enabled():
-            params = [p.detach() if frozen else p for m in self.linears for p in (m.weight, m.bias)]
-            return _FusedMLPFunction.apply(x, *params)
-        if not frozen:
-            return super().forward(x)
-        for i, layer in enumerate(self.linears):
-            x = nn.functional.linear(x, layer.weight.detach(), layer.bias.detach())
-            x = x.relu_() if i < len(self.linears) - 1 else x
-        return x
-
-
-def mlp(in_dim: int, out_dim: int, hidden: int, layers: int) -> MLP:
-    """`layers` hidden ReLU layers of width `hidden`, then a linear output."""
-    return MLP(in_dim, out_dim, hidden, layers)
+    dims = [in_dim] + [hidden] * layers
+    modules: list[nn.Module] = []
+    for a, b in zip(dims[:-1], dims[1:]):
+        modules += [nn.Linear(a, b), nn.ReLU(inplace=True)]
+    modules.append(nn.Linear(dims[-1], out_dim))
+    return nn.Sequential(*modules)
 
 
 class SquashedGaussianActor(nn.Module):
@@ -124,11 +61,9 @@ class TwinCritic(nn.Module):
         self.q1 = mlp(in_dim + action_dim, 1, hidden, layers)
         self.q2 = mlp(in_dim + action_dim, 1, hidden, layers)
 
-    def forward(self, x: torch.Tensor, action: torch.Tensor, frozen: bool = False
-                ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Q1, Q2 (B,); `frozen`: gradients reach x and the action but not the weights."""
+    def forward(self, x: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         xa = torch.cat([x, action], dim=-1)
-        return self.q1(xa, frozen).squeeze(-1), self.q2(xa, frozen).squeeze(-1)
+        return self.q1(xa).squeeze(-1), self.q2(xa).squeeze(-1)
 
 
 class DistillationNet(nn.Module):

@@ -32,21 +32,6 @@ def test_batched_ensemble_equals_a_loop_of_member_mlps():
     torch.testing.assert_close(ens(per_member)[2], ens(per_member[2])[2])
 
 
-def test_the_fused_mlp_gives_stock_autograd_gradients_and_frozen_ones_reach_only_the_input():
-    torch.manual_seed(0)
-    net, x = mlp(6, 3, 8, 2), torch.randn(5, 6, requires_grad=True)
-    params = [x, *net.parameters()]
-    fused = torch.autograd.grad((net(x) ** 2).sum(), params)
-    net.fused = False
-    stock = torch.autograd.grad((net(x) ** 2).sum(), params)
-    for a, b in zip(fused, stock, strict=True):
-        assert torch.equal(a, b)
-    net.fused = True
-    (net(x, frozen=True) ** 2).sum().backward()
-    assert torch.equal(x.grad, stock[0])
-    assert all(p.grad is None for p in net.parameters())
-
-
 def test_members_start_different_and_use_one_matmul_per_layer():
     ens = BatchedEnsemble(5, 77, 25, 64, 2, generator=torch.Generator().manual_seed(1))
     assert len(ens.weights) == 3 and ens.weights[0].shape == (5, 77, 64)
