@@ -21,7 +21,7 @@ GRID ?= smoke
 JOBS ?= 1
 RESULTS ?=
 
-.PHONY: install test up down status view train experiment report export bench clean
+.PHONY: install test test-fast mutants up down status view train experiment report export bench certs clean
 
 # Idempotent and silent once installed; reinstalls when pyproject.toml changes.
 install: $(STAMP)
@@ -37,6 +37,14 @@ $(STAMP): pyproject.toml
 
 test: install
 	$(PY) -m pytest -q
+
+# The tests not marked slow (no real cluster, no long training): well under a minute.
+test-fast: install
+	$(PY) -m pytest -q -m "not slow"
+
+# Inject each bug of mutants/catalogue.py into a scratch copy and check the fast tests catch it.
+mutants: install
+	$(PY) -m mutants $(ARGS)
 
 # The local cluster: router + learner + ensemble + ACTORS actors + eval actor, followed to the
 # end of the run, e.g. `make up ACTORS=3 METHOD=gsac LEVEL=severe STEPS=50000`.
@@ -78,6 +86,13 @@ export: install
 # writes bench-results/bench.json and bench.png, e.g. `make bench ARGS="--only sim"`.
 bench: install
 	$(PY) -m bench $(ARGS)
+
+# Across machines: a CA, the router's and each service's certificate and credentials file, and
+# the router config (mutual TLS, access control) under certs/ (git-ignored, keys mode 600),
+# e.g. `make certs ACTORS=4 HOSTS="trainer.lan 10.0.0.5"`.
+HOSTS ?=
+certs: install
+	$(PY) -m services.certs --out certs --actors $(ACTORS) $(addprefix --host ,$(HOSTS))
 
 clean:
 	rm -rf runs bench-results .pytest_cache

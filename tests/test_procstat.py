@@ -1,5 +1,6 @@
 """CPU accounting from /proc: a busy process shows about one core, a sleeping one about none."""
 
+import signal
 import subprocess
 import sys
 import time
@@ -17,22 +18,34 @@ def test_cpu_seconds_of_a_gone_process_is_none():
     assert cpu_seconds(proc.pid) is None
 
 
+BUSY = ("import signal, time\n"
+        "signal.signal(signal.SIGUSR1, lambda *_: print(time.process_time(), flush=True))\n"
+        "while True: pass")
+
+
 def test_window_shares_tell_a_busy_process_from_a_sleeping_one():
-    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    """The busy process's share is its own CPU clock over the window, whatever the load."""
+    busy = subprocess.Popen([sys.executable, "-c", BUSY], stdout=subprocess.PIPE, text=True)
     idle = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
         time.sleep(0.5)  # past interpreter start-up
         window = CpuWindow({"busy": busy, "idle": idle})
         assert window.report() is None  # not stopped yet
+        busy.send_signal(signal.SIGUSR1)
+        own_start = float(busy.stdout.readline())
         window.start()
         time.sleep(1.5)
         window.stop()
+        busy.send_signal(signal.SIGUSR1)
+        own_end = float(busy.stdout.readline())
         report = window.report()
     finally:
         busy.kill()
         idle.kill()
     shares = {name: p["share"] for name, p in report["processes"].items()}
-    assert 0.6 < shares["busy"] <= 1.05  # one core, minus whatever the other tests' load takes
+    own_share = (own_end - own_start) / report["window_s"]
+    assert own_share > 0.1  # it did run
+    assert shares["busy"] == pytest.approx(own_share, abs=0.1)
     assert shares["idle"] < 0.05
     assert report["total_share"] == pytest.approx(shares["busy"] + shares["idle"], abs=2e-3)
     assert 1.4 < report["window_s"] < 2.5

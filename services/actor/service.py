@@ -19,11 +19,42 @@ from typing import Any
 import numpy as np
 
 from common import builder
-from common.acting import EnvLoop, evaluate
+from common.acting import EnvLoop, EvalResult, evaluate
 from common.bus import AliveSet
+from common.intake import actor_share
 from common.rate import UpdateRatio
+from common.scene import scene_logger
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
 from common.telemetry import eval_entities
+from common.wire import Message
+
+
+def ahead_of_learner(rate: UpdateRatio, progress: dict[str, Any], sent: int, name: str,
+                     lead: int) -> bool:
+    """Rate control: this actor's steps not yet acknowledged in the learner's `progress`, or
+    the learner's unconsumed backlog, exceed the lead."""
+    in_flight = sent - progress["inserted"].get(name, 0)
+    backlog = rate.backlog(progress["env_step"], progress["updates"])
+    return in_flight > lead or backlog > lead
+
+
+def newest_weights(messages: list[Message], version: int) -> Message | None:
+    """The weights message of the highest policy version above `version`; None if none is."""
+    newer = [m for m in messages if m.scalars["policy_version"] > version]
+    return max(newer, key=lambda m: m.scalars["policy_version"], default=None)
+
+
+def eval_message(snapshot: dict[str, Any], result: EvalResult, seconds: float
+                 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The scalars and arrays of an eval message: `result`, labelled with the env step and
+    policy version of the snapshot it scored."""
+    fields = asdict(result)
+    returns = np.asarray(fields.pop("returns"), dtype=np.float64)
+    return ({"env_step": snapshot["env_step"], "policy_version": snapshot["policy_version"],
+             "seconds": seconds, **fields}, {"returns": returns})
+
+
+LATEST = 2  # ring size of the latest-only inboxes (weights, progress)
 
 
 class ActorService:
@@ -45,17 +76,23 @@ class ActorService:
         if self.role == "train":
             index = int(ctx.instance) if ctx.instance.isdigit() else zlib.crc32(ctx.instance.encode()) % 997
             builder.seed_actor_noise(cfg, index)
-            self.weights = ctx.node.inbox(ctx.keys.weights, ctx.schemas.weights, latest_only=True)
-            self.progress_in = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress,
+            self.weights = ctx.node.inbox(ctx.keys.weights, ctx.schemas.weights, LATEST,
+                                          latest_only=True)
+            self.progress_in = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, LATEST,
                                               latest_only=True)
+            self.share = actor_share(cfg)
             self.alive = AliveSet(ctx.session, ctx.keys)
             self.loops = [EnvLoop(builder.make_actor_env(cfg, index, e), self.policy, cfg)
                           for e in range(cfg.cluster.envs_per_actor)]
             self.tx = ctx.node.publisher(ctx.keys.transitions(ctx.name), lossless=True)
             self.episode_tx = ctx.node.publisher(ctx.keys.episodes(ctx.name), lossless=True)
         else:
-            self.snapshots = ctx.node.inbox(ctx.keys.eval_snapshots, ctx.schemas.weights)
+            # every snapshot of the run fits: the learner's lossless puts never wait on this one
+            evals = cfg.train.total_steps // cfg.train.eval_every + 1
+            self.snapshots = ctx.node.inbox(ctx.keys.eval_snapshots, ctx.schemas.weights,
+                                            max(cfg.cluster.inbox_capacity, evals))
             self.eval_env = builder.make_eval_env(cfg)
+            self.scene = scene_logger(cfg, ctx.telemetry)
             self.eval_tx = ctx.node.publisher(ctx.keys.eval, lossless=True)
         ctx.ready()
 
@@ -65,9 +102,9 @@ class ActorService:
                 "paused_s": round(self.paused_s, 1)}
 
     def _poll(self) -> None:
-        for msg in self.weights.drain():
-            if msg.scalars["policy_version"] > self.policy.version:
-                load_policy_state(self.policy, msg.arrays, msg.scalars["policy_version"])
+        newest = newest_weights(self.weights.drain(), self.policy.version)
+        if newest is not None:
+            load_policy_state(self.policy, newest.arrays, newest.scalars["policy_version"])
         for msg in self.progress_in.drain():
             if self.progress is None and self.sent == 0:
                 # a restarted actor: what the learner took from this name before counts as sent
@@ -95,10 +132,8 @@ class ActorService:
 
     def _too_far_ahead(self) -> bool:
         """Rate control: in-flight steps or the learner's unconsumed backlog exceed the lead."""
-        cfg = self.ctx.cfg
-        lead = cfg.cluster.actor_lead
-        backlog = self.rate.backlog(self.progress["env_step"], self.progress["updates"])
-        return self.sent - self._acked() > lead or backlog > lead
+        return ahead_of_learner(self.rate, self.progress, self.sent, self.ctx.name,
+                                self.ctx.cfg.cluster.actor_lead)
 
     def run(self) -> None:
         os.nice(self.ctx.cfg.cluster.actor_niceness)
@@ -128,6 +163,10 @@ class ActorService:
                 notice = self._wait(missing, notice)
                 continue
             self.sending = True  # the run has what it needs; a restarted actor checks again
+            if self.sent >= self.share:
+                notice = self._wait(f"the run's end (this actor sent its share, {self.share} "
+                                    "steps)", notice)
+                continue
             if self._too_far_ahead():
                 notice = self._wait(f"the learner to catch up ({ctx.keys.progress})", notice)
                 continue
@@ -145,7 +184,7 @@ class ActorService:
                                  **asdict(finished)})
                     ctx.telemetry.scalars(step, {
                         f"returns/episode/{ctx.name}": finished.episode_return,
-                        f"returns/crashed/{ctx.name}": float(finished.crashed)})
+                        f"episodes/crashed/{ctx.name}": float(finished.crashed)})
             if len(pending) >= cfg.cluster.publish_every:
                 self._publish(pending)
                 pending = []
@@ -175,12 +214,10 @@ class ActorService:
             label, version = snapshot[0].scalars["env_step"], snapshot[0].scalars["policy_version"]
             load_policy_state(self.policy, snapshot[0].arrays, version)
             started = time.monotonic()
-            result = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg))
-            fields = asdict(result)
-            returns = np.asarray(fields.pop("returns"), dtype=np.float64)
+            result = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg),
+                              self.scene, label=label)
             ctx.publish(self.eval_tx, ctx.schemas.eval,
-                        {"env_step": label, "policy_version": version,
-                         "seconds": time.monotonic() - started, **fields}, {"returns": returns})
+                        *eval_message(snapshot[0].scalars, result, time.monotonic() - started))
             ctx.telemetry.scalars(label, eval_entities(result))
             ctx.say(f"eval at env step {label}: return {result.mean_return:.1f}, "
                     f"collisions {result.collision_rate:.0%} (policy v{version})")

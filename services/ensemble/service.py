@@ -10,11 +10,27 @@ of its own it then calibrates over a fresh warmup of W steps from there.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
+
 from common import builder, checkpoint
+from common.guidance import Schedule
+from common.intake import Intake, actor_names
 from common.service import WAIT_NOTICE_S, ServiceContext
-from common.telemetry import log10_or_nan
+from common.telemetry import guidance_entities
+
+
+def score_rows(u_batch: np.ndarray, env_step: int, total_steps: int, warmup_origin: int,
+               schedule: Schedule) -> Iterator[tuple[int, float, float]]:
+    """(env step, u_t, lambda_t) of each row of a batch to score, in order, from `env_step`;
+    rows past the run's `total_steps` are not scored. The schedule's warmup counts from
+    `warmup_origin`. Lazy: the schedule sees row t only once row t - 1 has been handled."""
+    for u in u_batch[:max(total_steps - env_step, 0)]:
+        u = float(u)
+        yield env_step, u, schedule(env_step - warmup_origin, u)
+        env_step += 1
 
 
 class EnsembleService:
@@ -31,28 +47,27 @@ class EnsembleService:
         saved = ctx.saved_state()
         if saved:
             self._restore(saved)
-        self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions)
-        self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress)
+        capacity = cfg.cluster.inbox_capacity
+        self.intake = Intake(cfg)
+        self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions,
+                                          capacity, senders=actor_names(cfg))
+        self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, capacity)
         self.lambda_tx = ctx.node.publisher(ctx.keys.lam)
         ctx.ready()
 
     def counters(self) -> dict[str, Any]:
-        return {"env_steps": self.env_step, "updates": self.ensemble.updates, **self.last}
+        return {"env_steps": self.env_step, "updates": self.ensemble.updates,
+                "over_share": dict(self.intake.over_share), **self.last}
 
     def _score(self, arrays: dict[str, Any]) -> None:
         ctx, cfg = self.ctx, self.ctx.cfg
         u_batch = self.ensemble.observe(arrays)
-        for u in u_batch:
-            if self.env_step >= cfg.train.total_steps:
-                break  # the surplus of the run is not scored; the last lambda still goes out
-            u = float(u)
-            lam = self.schedule(self.env_step - self.warmup_origin, u)
+        # the surplus of the run is not scored; the last lambda still goes out
+        for _, u, lam in score_rows(u_batch, self.env_step, cfg.train.total_steps,
+                                    self.warmup_origin, self.schedule):
             calib = self.schedule.calibration()
             self.ensemble.train_step()
-            scalars = {"guidance/lambda": lam, "disagreement/log10_u": log10_or_nan(u)}
-            for key, value in calib.items():
-                scalars[f"disagreement/log10_{key}"] = log10_or_nan(value)
-            ctx.telemetry.scalars(self.env_step, scalars)
+            ctx.telemetry.scalars(self.env_step, guidance_entities(lam, u, calib))
             self.last = {"lambda": lam, "u": u, "u_lo": calib.get("u_lo"), "u_hi": calib.get("u_hi")}
             self.env_step += 1
             every = cfg.train.checkpoint_every
@@ -88,6 +103,9 @@ class EnsembleService:
         if not progress:
             return False
         self.progress.close()
+        # each actor's share counts from what the learner has taken from it (a restart too)
+        self.intake.received.update({k: v for k, v in progress[0].scalars["inserted"].items()
+                                     if k in actor_names(self.ctx.cfg)})
         learner_steps = progress[0].scalars["env_step"]
         if learner_steps > self.env_step + self.ctx.cfg.cluster.max_lambda_lag:  # a late joiner
             self.ctx.say(f"joining the run at env step {learner_steps} (had {self.env_step})")
@@ -110,7 +128,9 @@ class EnsembleService:
                     continue
                 messages = self.transitions.drain(limit=4)
                 for msg in messages:
-                    self._score(msg.arrays)
+                    arrays = self.intake.take(msg)
+                    if arrays is not None:
+                        self._score(arrays)
                 if not messages and self.env_step == 0:
                     notice = self._idle(notice, f"transitions on {ctx.keys.all_transitions}")
                 elif not messages:
