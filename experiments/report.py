@@ -467,7 +467,7 @@ def figure(title: str, panels: dict[str, Series], ylabel: str, log: bool = False
     panels = {level: s for level, s in panels.items() if s}
     if not panels:
         return None
-    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.6), squeeze=False,
+    fig, axes = plt.subplots(1, len(panels), figsize=(max(5 * len(panels), 7), 4.6), squeeze=False,
                              layout="constrained")
     fig.suptitle(title)
     for ax, (level, series) in zip(axes[0], panels.items()):
