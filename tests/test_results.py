@@ -198,7 +198,7 @@ def test_plots_leave_out_panels_without_data(tmp_path):
     pngs = {p.name: p for p in (tmp_path / "o").rglob("*.png")}
     assert set(pngs) == {"learning_curves.png"}  # the lambda and u plots have no data at all
     height, width = imread(pngs["learning_curves.png"]).shape[:2]
-    assert width < 1.5 * height  # one panel (severe), not three
+    assert width < 1.8 * height  # one panel (severe), not three (two are 2.2x as wide as high)
 
 
 def test_every_plot_has_titles_units_and_a_legend_off_the_data(tmp_path):
