@@ -16,7 +16,7 @@ from common.guidance import AdaptiveLambda
 from common.rate import UpdateRatio
 from common.service import load_policy_state, policy_arrays, weight_shapes
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
-from services.ensemble.service import score_rows
+from services.ensemble.service import LOST_AFTER_S, lost_rows, score_rows
 from services.learner.service import (FINAL_EVAL_TIMEOUT_S, insert_room, lambda_too_old,
                                       policy_lag, run_over, take_rows)
 
@@ -158,3 +158,12 @@ def test_weights_published_by_the_learner_reproduce_its_policy_in_an_actor(metho
     for name, module in learner.policy_modules().items():
         mine = getattr(actor, name).state_dict()
         assert all(torch.equal(v, mine[k]) for k, v in module.state_dict().items()), name
+
+
+def test_the_ensemble_skips_rows_lost_on_the_way_only_after_a_quiet_spell():
+    # a learner 200 rows ahead, none coming for a while: lost (e.g. in a router restart)
+    assert lost_rows(1200, 1000, max_lambda_lag=64, quiet_s=LOST_AFTER_S) == 200
+    # rows still arriving, or a lead within the lag the learner accepts: nothing is skipped
+    assert lost_rows(1200, 1000, max_lambda_lag=64, quiet_s=LOST_AFTER_S / 2) == 0
+    assert lost_rows(1064, 1000, max_lambda_lag=64, quiet_s=10 * LOST_AFTER_S) == 0
+    assert lost_rows(900, 1000, max_lambda_lag=64, quiet_s=10 * LOST_AFTER_S) == 0

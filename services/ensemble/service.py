@@ -33,6 +33,17 @@ def score_rows(u_batch: np.ndarray, env_step: int, total_steps: int, warmup_orig
         env_step += 1
 
 
+LOST_AFTER_S = 2.0  # silence on the transitions key after which missing rows count as lost
+
+
+def lost_rows(learner_steps: int, env_step: int, max_lambda_lag: int, quiet_s: float) -> int:
+    """How many rows the learner took that never reached this process: the learner's lead once
+    it is beyond the lambda lag it accepts and no transition has come for LOST_AFTER_S; else 0
+    (rows still on their way)."""
+    lead = learner_steps - env_step
+    return lead if lead > max_lambda_lag and quiet_s >= LOST_AFTER_S else 0
+
+
 class EnsembleService:
     def __init__(self, argv: list[str] | None = None):
         self.env_step = 0
@@ -52,6 +63,9 @@ class EnsembleService:
         self.transitions = ctx.node.inbox(ctx.keys.all_transitions, ctx.schemas.transitions,
                                           capacity, senders=actor_names(cfg))
         self.progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, capacity)
+        self.latest_progress = ctx.node.inbox(ctx.keys.progress, ctx.schemas.progress, capacity,
+                                              latest_only=True)
+        self.last_transitions = time.monotonic()
         self.lambda_tx = ctx.node.publisher(ctx.keys.lam)
         ctx.ready()
 
@@ -118,6 +132,26 @@ class EnsembleService:
         self.joined = True
         return True
 
+    def _skip_lost_transitions(self) -> None:
+        """Go on from the learner's env-step count when it is ahead by more than the lambda lag
+        the learner accepts and no transition has come for LOST_AFTER_S: those rows were lost
+        (a router restart drops what is in flight), and the learner would wait for a lambda
+        this recent forever."""
+        latest = self.latest_progress.drain()
+        if not latest:
+            return
+        learner_steps = latest[-1].scalars["env_step"]
+        lost = lost_rows(learner_steps, self.env_step, self.ctx.cfg.cluster.max_lambda_lag,
+                         time.monotonic() - self.last_transitions)
+        if lost:
+            self.ctx.say(f"{lost} transitions never arrived (a router restart?): going on from "
+                         f"the learner's env step {learner_steps}")
+            self.env_step = learner_steps
+            for actor, count in latest[-1].scalars["inserted"].items():
+                if actor in actor_names(self.ctx.cfg):
+                    self.intake.received[actor] = max(self.intake.received[actor], count)
+            self._publish_lambda()
+
     def run(self) -> None:
         ctx = self.ctx
         notice = time.monotonic()
@@ -127,6 +161,8 @@ class EnsembleService:
                     notice = self._idle(notice, f"the learner's progress on {ctx.keys.progress}")
                     continue
                 messages = self.transitions.drain(limit=4)
+                if messages:
+                    self.last_transitions = time.monotonic()
                 for msg in messages:
                     arrays = self.intake.take(msg)
                     if arrays is not None:
@@ -134,6 +170,7 @@ class EnsembleService:
                 if not messages and self.env_step == 0:
                     notice = self._idle(notice, f"transitions on {ctx.keys.all_transitions}")
                 elif not messages:
+                    self._skip_lost_transitions()
                     time.sleep(0.002)
         finally:
             ctx.close()
