@@ -186,7 +186,10 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
 
 
 def _write_pids(run_dir: Path, children: Supervisor) -> None:
-    (run_dir / "pids.json").write_text(json.dumps({n: p.pid for n, p in children.procs.items()}))
+    """pids.json, replaced atomically: `make down` and the tests may read it at any moment."""
+    tmp = run_dir / "pids.json.tmp"
+    tmp.write_text(json.dumps({n: p.pid for n, p in children.procs.items()}))
+    os.replace(tmp, run_dir / "pids.json")
 
 
 def _report(run_dir: Path, cfg: RunConfig, children: Supervisor, cpu: CpuWindow,
