@@ -92,7 +92,7 @@ bench: install
 # e.g. `make certs ACTORS=4 HOSTS="trainer.lan 10.0.0.5"`.
 HOSTS ?=
 certs: install
-	$(PY) -m services.certs --out certs --actors $(ACTORS) $(addprefix --host ,$(HOSTS))
+	$(PY) -m services.pki --out certs --actors $(ACTORS) $(addprefix --host ,$(HOSTS))
 
 clean:
 	rm -rf runs bench-results .pytest_cache

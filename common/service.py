@@ -15,7 +15,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from common import checkpoint, credentials, rundir, wire
+from common import checkpoint, logins, rundir, wire
 from common.acting import ActingPolicy
 from common.bus import DEFAULT_ENDPOINT, Node, open_session
 from common.cli import add_config_arguments, parse_config
@@ -113,7 +113,7 @@ class ServiceContext:
         self.name = f"{service}-{self.instance}"
         self.keys = Keys(cfg.run_id)
         self.run_dir = Path(cfg.runs_dir) / cfg.run_id
-        settings = credentials.load(self.args.credentials) if self.args.credentials else None
+        settings = logins.load(self.args.credentials) if self.args.credentials else None
         self.session = open_session(self.args.connect or [DEFAULT_ENDPOINT], settings,
                                     router_log=f"{self.run_dir / 'logs' / 'router.log'} under "
                                                "make up, else the router's own log")

@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from common import credentials
+from common import logins
 from common.bus import client_config
 from common.keys import Keys
-from services.certs.__main__ import main as make_certs
+from services.pki.__main__ import main as make_certs
 
 
 PORT = 18770 + os.getpid() % 25
@@ -32,7 +32,7 @@ def tls(tmp_path_factory):
     opened = []
 
     def session(name, ca="certs", settings=None):
-        settings = settings or credentials.load(base / ca / f"{name}.json")
+        settings = settings or logins.load(base / ca / f"{name}.json")
         deadline = time.monotonic() + 20
         while True:
             try:
@@ -71,7 +71,7 @@ def test_mutual_tls_admits_the_runs_certificates_and_access_control_follows_comm
 
 def test_a_certificate_of_another_ca_or_none_is_refused(tls):
     base = tls["base"]
-    for settings in (credentials.load(base / "other-ca" / "learner-0.json"),
+    for settings in (logins.load(base / "other-ca" / "learner-0.json"),
                      {"transport/link/tls/root_ca_certificate": str(base / "certs" / "ca.pem")}):
         with pytest.raises(zenoh.ZError):
             zenoh.open(client_config([f"tls/localhost:{PORT}"], settings))

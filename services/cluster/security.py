@@ -8,7 +8,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common import credentials
+from common import logins
 from common.access import access_control, principals
 from common.config import RunConfig
 from common.keys import Keys
@@ -30,7 +30,7 @@ class BusSecurity:
 
     def settings(self, name: str) -> dict | None:
         path = self.credentials.get(name)
-        return credentials.load(path) if path else None
+        return logins.load(path) if path else None
 
 
 def prepare(run_dir: Path, cfg: RunConfig) -> BusSecurity:
@@ -39,7 +39,7 @@ def prepare(run_dir: Path, cfg: RunConfig) -> BusSecurity:
     if not cfg.cluster.secure:
         return BusSecurity()
     names = principals(cfg)
-    dictionary, files = credentials.generate(run_dir / SECRETS, names)
+    dictionary, files = logins.generate(run_dir / SECRETS, names)
     rules = run_dir / "access-control.json"
     rules.write_text(json.dumps(access_control(Keys(cfg.run_id), names), indent=1) + "\n")
     return BusSecurity(["--users", str(dictionary), "--access-control", str(rules)], files)
@@ -48,4 +48,4 @@ def prepare(run_dir: Path, cfg: RunConfig) -> BusSecurity:
 def saved(run_dir: Path, name: str) -> dict | None:
     """The settings of `name`'s credentials in a run directory (None: the run has none)."""
     path = run_dir / SECRETS / f"{name}.json"
-    return credentials.load(path) if path.exists() else None
+    return logins.load(path) if path.exists() else None

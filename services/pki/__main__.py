@@ -1,4 +1,4 @@
-"""`python -m services.certs [--out certs] [--actors N] [--host NAME]...` (`make certs`).
+"""`python -m services.pki [--out certs] [--actors N] [--host NAME]...` (`make certs`).
 
 With openssl: a CA, the router's certificate (for localhost, 127.0.0.1 and each --host) and
 one client certificate per bus principal (common/access.py), its common name the principal's
@@ -17,7 +17,7 @@ from pathlib import Path
 
 from common.access import access_control, principals
 from common.config import preset
-from common.credentials import write_private
+from common.logins import write_private
 from common.keys import Keys
 
 TLS = "transport/link/tls"
@@ -79,7 +79,7 @@ def json5_text(config: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.certs", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m services.pki", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("certs"))
     parser.add_argument("--actors", type=int, default=2, help="train actors (cluster.actors)")
