@@ -4,11 +4,12 @@ before it trusts a payload (common.wire.Schemas)."""
 from __future__ import annotations
 
 import importlib
+import math
 
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers the highway-* ids)
 
-from common.config import EnvConfig, GuidanceConfig, PomdpConfig
+from common.config import EnvConfig, GuidanceConfig, PomdpConfig, RunConfig
 
 NOISE_SIGMAS = 8.0  # observation noise beyond this many sigma is taken for a forgery (p < 1e-14)
 RAW_BOUND = 1e4  # unnormalised kinematics (metres, m/s): a sanity bound, roads are shorter
@@ -43,3 +44,9 @@ def lambda_range(guidance: GuidanceConfig) -> tuple[float, float]:
     if guidance.mode == "fixed":
         return guidance.lambda_fixed, guidance.lambda_fixed
     return guidance.lambda_min, guidance.lambda_max
+
+
+def actor_share(cfg: RunConfig) -> int:
+    """The most env steps one actor may supply: actor_share x total_steps / actors (so also
+    the largest row offset, `seq`, its batches may claim)."""
+    return math.ceil(cfg.cluster.actor_share * cfg.train.total_steps / cfg.cluster.actors)

@@ -4,12 +4,12 @@ its share of the run's step budget."""
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from typing import Any
 
 import numpy as np
 
+from common.bounds import actor_share
 from common.config import RunConfig
 from common.wire import Message, WireError
 
@@ -17,11 +17,6 @@ from common.wire import Message, WireError
 def actor_names(cfg: RunConfig) -> set[str]:
     """The train actors' names, the last segment of their transitions and episodes keys."""
     return {f"actor-{i}" for i in range(cfg.cluster.actors)}
-
-
-def actor_share(cfg: RunConfig) -> int:
-    """The most env steps one actor may supply: actor_share x total_steps / actors."""
-    return math.ceil(cfg.cluster.actor_share * cfg.train.total_steps / cfg.cluster.actors)
 
 
 def check_versions(versions: Any, newest: int | None) -> None:

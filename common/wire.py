@@ -19,7 +19,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from common.bounds import lambda_range, observation_bound, reward_range, state_bound
+from common.bounds import actor_share, lambda_range, observation_bound, reward_range, state_bound
 from common.config import ACTION_DIM, RunConfig
 
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
@@ -182,7 +182,7 @@ class Schemas:
             columns.update(state=ArraySpec("<f4", (BATCH, s), (-state, state)),
                            next_state=ArraySpec("<f4", (BATCH, s), (-state, state)))
         self.transitions = Schema("bagsac.transitions", 1, {"sender": str, "seq": int}, columns,
-                                  {"seq": count})
+                                  {"seq": (0, actor_share(cfg))})
         self.episode = Schema("bagsac.episode", 1, {
             "sender": str, "env_step": int, "episode_return": NUMBER, "length": int,
             "crashed": bool, "mean_speed": NUMBER, "mean_abs_jerk": NUMBER, "policy_version": int},

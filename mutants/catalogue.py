@@ -191,4 +191,10 @@ MUTANTS = [
            SERVICE_TESTS,
            ("services/ensemble/service.py", "for u in u_batch[:max(total_steps - env_step, 0)]:",
             "for u in u_batch:")),
+    mutant("ensemble-ignores-row-offsets", "the ensemble counts rows it got, not the rows before",
+           SERVICE_TESTS,
+           ("services/ensemble/service.py", "    seen[sender] = seq + rows", "    seen[sender] += rows")),
+    mutant("ensemble-misses-restarted-rows", "a restarted actor's lower row offset counts as missed",
+           SERVICE_TESTS,
+           ("services/ensemble/service.py", "max(seq - seen[sender], 0)", "abs(seq - seen[sender])")),
 ]

@@ -2,7 +2,7 @@
 control and end of run, the actor's pause and weight adoption, eval labelling, the ensemble's
 per-message scoring, and weights that travel learner -> wire -> actor unchanged."""
 
-from collections import deque
+from collections import Counter, deque
 
 import numpy as np
 import pytest
@@ -16,7 +16,7 @@ from common.guidance import AdaptiveLambda
 from common.rate import UpdateRatio
 from common.service import load_policy_state, policy_arrays, weight_shapes
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
-from services.ensemble.service import LOST_AFTER_S, lost_rows, score_rows
+from services.ensemble.service import LOST_AFTER_S, lost_rows, missed_rows, score_rows
 from services.learner.service import (FINAL_EVAL_TIMEOUT_S, insert_room, lambda_too_old,
                                       policy_lag, run_over, take_rows)
 
@@ -158,6 +158,21 @@ def test_weights_published_by_the_learner_reproduce_its_policy_in_an_actor(metho
     for name, module in learner.policy_modules().items():
         mine = getattr(actor, name).state_dict()
         assert all(torch.equal(v, mine[k]) for k, v in module.state_dict().items()), name
+
+
+def test_the_ensemble_counts_only_the_rows_that_never_reached_it():
+    seen = Counter()
+    # a fresh start: both actors' batches from row 0, interleaved, however far the learner is
+    assert [missed_rows(seen, a, seq, 8) for a, seq in
+            [("actor-0", 0), ("actor-1", 0), ("actor-0", 8), ("actor-1", 8)]] == [0, 0, 0, 0]
+    assert seen == {"actor-0": 16, "actor-1": 16}
+    # a batch lost on the way: its rows are counted once, when the next one shows the gap
+    assert missed_rows(seen, "actor-0", 24, 8) == 8 and seen["actor-0"] == 32
+    # a late joiner has seen nothing: every earlier row of the sender
+    late = Counter()
+    assert missed_rows(late, "actor-1", 400, 8) == 400 and late["actor-1"] == 408
+    # a restarted actor numbers from the learner's count, below what came here: none missed
+    assert missed_rows(seen, "actor-1", 10, 8) == 0 and seen["actor-1"] == 18
 
 
 def test_the_ensemble_skips_rows_lost_on_the_way_only_after_a_quiet_spell():

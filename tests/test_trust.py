@@ -15,7 +15,8 @@ from common.bounds import lambda_range, reward_range
 from common.bus import LOG_BURST, MAX_DROP_BUCKETS, OTHER_KEYS, UNKNOWN_SENDER, DropLog, Node, \
     client_config
 from common.config import preset
-from common.intake import Intake, actor_share
+from common.bounds import actor_share
+from common.intake import Intake
 from common.keys import Keys
 from common.service import weight_shapes
 

@@ -106,6 +106,7 @@ REJECTIONS = [
     ("missing field", lambda s: pack(raw_message(s, seq=DELETE)), "missing field 'seq'"),
     ("wrong field type", lambda s: pack(raw_message(s, seq="x")), "field 'seq'"),
     ("bool as number", lambda s: pack(raw_message(s, seq=True)), "bool"),
+    ("row offset beyond any actor's share", lambda s: pack(raw_message(s, seq=10**9)), "'seq'"),
     ("unknown field", lambda s: pack(raw_message(s, extra=1)), "unknown fields"),
     ("unknown column", lambda s: pack({**raw_message(s), "arrays": {
         **raw_message(s)["arrays"], "bonus": wire.encode_array(np.zeros(4, np.float32))}}),

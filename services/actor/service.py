@@ -20,8 +20,8 @@ import numpy as np
 
 from common import builder
 from common.acting import EnvLoop, EvalResult, evaluate
+from common.bounds import actor_share
 from common.bus import AliveSet
-from common.intake import actor_share
 from common.rate import UpdateRatio
 from common.scene import scene_logger
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state

@@ -2,14 +2,16 @@
 forward models (paper Eq. 4), trains them on its own replay (one step per transition, as in
 Algorithm 1), calibrates over the warmup and publishes lambda_t with u_t, u_lo, u_hi.
 
-Its count of scored transitions is the run's env-step count (the learner bounds the lag between
-the two). An ensemble (re)started mid-run joins at the learner's count; with no calibration
-of its own it then calibrates over a fresh warmup of W steps from there.
+Its count of transitions is the run's env-step count (the learner bounds the lag between the
+two): rows scored plus rows that never reached it, which each batch's `seq` (its sender's row
+offset) reveals. An ensemble (re)started mid-run thus joins at the count its first batches
+imply; with no calibration of its own it then calibrates over a fresh warmup of W steps from there.
 """
 
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Iterator
 from typing import Any
 
@@ -33,6 +35,15 @@ def score_rows(u_batch: np.ndarray, env_step: int, total_steps: int, warmup_orig
         env_step += 1
 
 
+def missed_rows(seen: Counter[str], sender: str, seq: int, rows: int) -> int:
+    """Rows of `sender` before this batch (row offset `seq`, `rows` long) that never reached
+    this process, given the `seen` count per sender, which it then advances past the batch.
+    A restarted actor may number from below `seen`: nothing is missed then."""
+    missed = max(seq - seen[sender], 0)
+    seen[sender] = seq + rows
+    return missed
+
+
 LOST_AFTER_S = 2.0  # silence on the transitions key after which missing rows count as lost
 
 
@@ -47,6 +58,8 @@ def lost_rows(learner_steps: int, env_step: int, max_lambda_lag: int, quiet_s: f
 class EnsembleService:
     def __init__(self, argv: list[str] | None = None):
         self.env_step = 0
+        self.seen: Counter[str] = Counter()  # per actor: rows scored or known to be missed
+        self.scored = 0  # rows this process scored since it started
         self.warmup_origin = 0  # where this process's warmup started (0, or where it joined)
         self.joined = False
         self.last: dict[str, Any] = {}
@@ -84,6 +97,7 @@ class EnsembleService:
             ctx.telemetry.scalars(self.env_step, guidance_entities(lam, u, calib))
             self.last = {"lambda": lam, "u": u, "u_lo": calib.get("u_lo"), "u_hi": calib.get("u_hi")}
             self.env_step += 1
+            self.scored += 1
             every = cfg.train.checkpoint_every
             if every and self.env_step % every == 0 and self.env_step < cfg.train.total_steps:
                 self._checkpoint()
@@ -94,13 +108,13 @@ class EnsembleService:
         checkpoint.save(self.ctx.checkpoint_path(), {
             "ensemble": self.ensemble.state_dict(), "schedule": self.schedule.state_dict(),
             "env_step": self.env_step, "warmup_origin": self.warmup_origin, "last": self.last,
-            "rng": checkpoint.global_rng_state()})
+            "seen": dict(self.seen), "rng": checkpoint.global_rng_state()})
 
     def _restore(self, state: dict[str, Any]) -> None:
         self.ensemble.load_state_dict(state["ensemble"])
         self.schedule.load_state_dict(state["schedule"])
         self.env_step, self.warmup_origin = state["env_step"], state["warmup_origin"]
-        self.last = state["last"]
+        self.seen, self.last = Counter(state["seen"]), state["last"]
         checkpoint.set_global_rng_state(state["rng"])
         self.ctx.say(f"resumed at env step {self.env_step}")
 
@@ -110,33 +124,32 @@ class EnsembleService:
             "env_step": self.env_step, "calibrated": calibrated, **self.last})
 
     def _join(self) -> bool:
-        """Take the learner's env-step count when this process subscribed (its first progress
-        message: every transition after it is queued here) before scoring anything; False
-        until it is known."""
+        """Wait for the learner's first progress message before scoring anything, and count each
+        actor's share from what the learner has taken from it (a restart too); False until
+        one has come."""
         progress = self.progress.drain(limit=1)
         if not progress:
             return False
         self.progress.close()
-        # each actor's share counts from what the learner has taken from it (a restart too)
         self.intake.received.update({k: v for k, v in progress[0].scalars["inserted"].items()
                                      if k in actor_names(self.ctx.cfg)})
-        learner_steps = progress[0].scalars["env_step"]
-        if learner_steps > self.env_step + self.ctx.cfg.cluster.max_lambda_lag:  # a late joiner
-            self.ctx.say(f"joining the run at env step {learner_steps} (had {self.env_step})")
-            self.env_step = learner_steps
-            if not self.schedule.calibration():
-                self.warmup_origin = learner_steps
-                self.last = {"lambda": self.ctx.cfg.guidance.lambda_max, "u": None,
-                             "u_lo": None, "u_hi": None}
-            self._publish_lambda()  # the learner waits for a lambda this recent before it goes on
         self.joined = True
         return True
+
+    def _account(self, msg: Any) -> None:
+        """Count the rows before `msg` that never came here: all of a sender's earlier rows when
+        this process joined a run under way, or those lost on the way."""
+        missed = missed_rows(self.seen, msg.origin, msg.scalars["seq"], len(msg.arrays["reward"]))
+        if missed:
+            self._go_on_at(self.env_step + missed, f"{missed} rows of {msg.origin} before row "
+                                                   f"{msg.scalars['seq']} never came here")
 
     def _skip_lost_transitions(self) -> None:
         """Go on from the learner's env-step count when it is ahead by more than the lambda lag
         the learner accepts and no transition has come for LOST_AFTER_S: those rows were lost
-        (a router restart drops what is in flight), and the learner would wait for a lambda
-        this recent forever."""
+        (a router restart drops what is in flight) or sent before this process started, and
+        the learner, with the actors waiting for it, would wait for a lambda this recent
+        forever."""
         latest = self.latest_progress.drain()
         if not latest:
             return
@@ -144,13 +157,27 @@ class EnsembleService:
         lost = lost_rows(learner_steps, self.env_step, self.ctx.cfg.cluster.max_lambda_lag,
                          time.monotonic() - self.last_transitions)
         if lost:
-            self.ctx.say(f"{lost} transitions never arrived (a router restart?): going on from "
-                         f"the learner's env step {learner_steps}")
-            self.env_step = learner_steps
             for actor, count in latest[-1].scalars["inserted"].items():
                 if actor in actor_names(self.ctx.cfg):
                     self.intake.received[actor] = max(self.intake.received[actor], count)
-            self._publish_lambda()
+                    self.seen[actor] = max(self.seen[actor], count)
+            self._go_on_at(learner_steps, f"{lost} transitions the learner took never came "
+                                          f"here in {LOST_AFTER_S:.0f} s of quiet")
+
+    def _go_on_at(self, env_step: int, why: str) -> None:
+        """Jump the env-step count over rows that will never be scored here. The first jump of
+        a process that has scored nothing is its join: with no calibration of its own, its
+        warmup starts there."""
+        self.env_step = env_step
+        if self.scored == 0:
+            if not self.schedule.calibration():
+                self.warmup_origin = env_step
+                self.last = {"lambda": self.ctx.cfg.guidance.lambda_max, "u": None,
+                             "u_lo": None, "u_hi": None}
+            self.ctx.say(f"joining the run at env step {env_step} ({why})")
+        else:
+            self.ctx.say(f"{why}: going on at env step {env_step}")
+        self._publish_lambda()  # the learner waits for a lambda this recent before it goes on
 
     def run(self) -> None:
         ctx = self.ctx
@@ -164,14 +191,16 @@ class EnsembleService:
                 if messages:
                     self.last_transitions = time.monotonic()
                 for msg in messages:
+                    self._account(msg)
                     arrays = self.intake.take(msg)
                     if arrays is not None:
                         self._score(arrays)
-                if not messages and self.env_step == 0:
-                    notice = self._idle(notice, f"transitions on {ctx.keys.all_transitions}")
-                elif not messages:
+                if not messages:
                     self._skip_lost_transitions()
-                    time.sleep(0.002)
+                    if self.env_step == 0:
+                        notice = self._idle(notice, f"transitions on {ctx.keys.all_transitions}")
+                    else:
+                        time.sleep(0.002)
         finally:
             ctx.close()
 
