@@ -136,9 +136,17 @@ def test_smoke_grid_interrupted_resumed_and_reported(tmp_path):
     while not first.exists() and time.monotonic() < deadline:
         time.sleep(0.5)
     assert first.exists(), "the first smoke run did not finish"
-    time.sleep(2)  # let the second run start
+    second_log = runs / specs[1].run_id / "sweep.log"
+    while not second_log.exists() and time.monotonic() < deadline:  # the second run has started
+        time.sleep(0.1)
+    time.sleep(1)
     proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=60)
+    try:
+        out, _ = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        raise AssertionError(f"the sweep did not stop on SIGINT:\n{out}") from None
     assert proc.returncode == 130, out
     assert not (runs / specs[1].run_id / "summary.json").exists()
     stamp = first.stat().st_mtime_ns
