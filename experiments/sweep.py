@@ -162,6 +162,10 @@ def sweep(name: str, specs: list[RunSpec], runs_dir: Path, jobs: int, mode: str,
     return 1 if failed else 0
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__)
     parser.add_argument("grid", choices=list(GRIDS))
@@ -173,6 +177,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--refresh", type=float, default=30.0, help="seconds between progress lines")
     parser.add_argument("--list", action="store_true", help="print the grid's run ids and exit")
     args = parser.parse_args(argv)
+    # Ctrl-C or SIGTERM stops the running runs, also when started in the background (where
+    # SIGINT is inherited ignored) or by a supervisor that sends SIGTERM
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
     specs = grid(args.grid)
     if args.list:
         for spec in specs:
