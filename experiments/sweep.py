@@ -116,15 +116,10 @@ def sweep(name: str, specs: list[RunSpec], runs_dir: Path, jobs: int, mode: str,
                     shutil.rmtree(run_dir, ignore_errors=True)  # no checkpoint: start over
                     run_dir.mkdir(parents=True)
                 log = (run_dir / "sweep.log").open("a" if resume else "w")
-                # a Ctrl-C while the child starts waits until it is counted as running
-                signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-                try:
-                    proc = subprocess.Popen(command(spec, mode, runs_dir, slot, actors, resume),
-                                            stdout=log, stderr=subprocess.STDOUT,
-                                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-                    running.append(Running(spec, proc, slot, time.monotonic()))
-                finally:
-                    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+                proc = subprocess.Popen(command(spec, mode, runs_dir, slot, actors, resume), stdout=log,
+                                        stderr=subprocess.STDOUT,
+                                        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                running.append(Running(spec, proc, slot, time.monotonic()))
                 print(f"  {'resume' if resume else 'start'} {spec.run_id}", flush=True)
             for r in list(running):
                 if r.proc.poll() is None:

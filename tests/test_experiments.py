@@ -170,6 +170,22 @@ def test_smoke_grid_interrupted_resumed_and_reported(tmp_path):
     assert pngs == {"learning_curves.png", "lambda.png", "disagreement.png", "target_lambda.png"}
 
 
+@pytest.mark.slow
+def test_sigterm_stops_the_sweep_and_its_run(tmp_path):
+    runs = tmp_path / "runs"
+    log = runs / grid("smoke")[0].run_id / "sweep.log"
+    proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", "smoke", "--runs-dir",
+                             str(runs)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 120
+    while not log.exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(1)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out
+    assert "interrupted: stopping the running runs" in out
+
+
 def test_a_run_is_complete_only_with_a_summary_and_the_same_config(tmp_path):
     from experiments.sweep import is_complete
 

@@ -22,6 +22,7 @@ from common.guidance import Schedule
 from common.intake import Intake, actor_names
 from common.service import WAIT_NOTICE_S, ServiceContext
 from common.telemetry import guidance_entities
+from common.wire import Message
 
 
 def score_rows(u_batch: np.ndarray, env_step: int, total_steps: int, warmup_origin: int,
@@ -136,7 +137,7 @@ class EnsembleService:
         self.joined = True
         return True
 
-    def _account(self, msg: Any) -> None:
+    def _account(self, msg: Message) -> None:
         """Count the rows before `msg` that never came here: all of a sender's earlier rows when
         this process joined a run under way, or those lost on the way."""
         missed = missed_rows(self.seen, msg.origin, msg.scalars["seq"], len(msg.arrays["reward"]))
