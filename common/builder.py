@@ -24,6 +24,7 @@ from common.config import RunConfig
 from common.ensemble import DisagreementEnsemble
 from common.gsac import GSACLearner, transition_columns
 from common.guidance import Schedule, make_schedule as schedule_from_config
+from common.manual_gsac import ManualGradientGSACLearner
 from common.pomdp import PomdpEnv
 from common.replay import ReplayBuffer
 
@@ -42,9 +43,12 @@ def seed_process(seed: int, threads: int) -> None:
 
 
 def make_learner(cfg: RunConfig) -> GSACLearner:
-    """The GSAC networks and optimisers, initialised from `train.seed`."""
+    """The GSAC networks and optimisers, initialised from `train.seed`, with the update of
+    `sac.update`."""
     torch.manual_seed(cfg.train.seed)
-    return GSACLearner(cfg)
+    if cfg.sac.update == "autograd":
+        return GSACLearner(cfg)
+    return ManualGradientGSACLearner(cfg, compiled=cfg.sac.update == "compiled")
 
 
 def make_initial_policy(cfg: RunConfig) -> ActingPolicy:

@@ -25,6 +25,7 @@ POMDP_LEVELS: dict[str, tuple[float, float]] = {
 ENV_IDS = ("highway-v0", "highway-fast-v0")
 OCCLUSION_MODES = ("iid", "markov")
 GUIDANCE_MODES = ("none", "fixed", "linear", "adaptive", "threshold")
+UPDATE_MODES = ("autograd", "manual", "compiled")
 ENSEMBLE_TARGETS = ("obs", "state")
 KINEMATIC_FEATURES = ("presence", "x", "y", "vx", "vy")
 FASTSIM_HIGHWAY_ENV = "1.12.1"  # the highway-env release common.fastsim mirrors bit for bit
@@ -88,6 +89,9 @@ class SACConfig:
     buffer_size: int = 50_000
     learning_starts: int = 256
     init_alpha: float = 0.2
+    # how an update finds its gradients (same maths; tests/test_manual_update.py): "autograd",
+    # "manual" (written out, common/manual_gsac.py) or "compiled" (manual through torch.compile)
+    update: str = "manual"
 
 
 @dataclass
@@ -425,6 +429,8 @@ def validate(cfg: RunConfig) -> None:
     _require(sac.learning_starts >= sac.batch_size, "sac.learning_starts",
              f"must be >= sac.batch_size ({sac.batch_size})")
     _require(sac.buffer_size >= sac.batch_size, "sac.buffer_size", "must be >= sac.batch_size")
+    _require(sac.update in UPDATE_MODES, "sac.update",
+             f"must be one of {UPDATE_MODES}, got {sac.update!r}")
 
     for name in ("num_members", "hidden_size", "num_layers", "batch_size", "buffer_size"):
         _require(getattr(ens, name) >= 1, f"ensemble.{name}", "must be >= 1")

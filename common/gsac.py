@@ -60,7 +60,10 @@ class FusedAdam:
     def minimise(self, loss: torch.Tensor) -> None:
         """One Adam step on d loss / d params."""
         # contiguous, as .backward() would store them: the kernel's rounding depends on it
-        grads = [g.contiguous() for g in torch.autograd.grad(loss, self.params)]
+        self.step([g.contiguous() for g in torch.autograd.grad(loss, self.params)])
+
+    def step(self, grads: list[torch.Tensor]) -> None:
+        """One Adam step with the given gradients, one per parameter, in order."""
         torch._foreach_add_(self.steps, 1)
         torch._fused_adam_(self.params, grads, self.exp_avgs, self.exp_avg_sqs, [], self.steps,
                            amsgrad=False, lr=self.lr, beta1=self.betas[0], beta2=self.betas[1],

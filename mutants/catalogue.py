@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 GSAC, REF, LOSSES = "common/gsac.py", "bench/reference_gsac.py", "common/losses.py"
+MANUAL, MANUAL_TESTS = "common/manual_gsac.py", ("tests/test_manual_update.py",)
 LEARNER, ACTOR = "services/learner/service.py", "services/actor/service.py"
 UPDATE_TESTS = ("tests/test_networks_losses.py", "tests/test_fast_update.py")
 SERVICE_TESTS = ("tests/test_services.py",)
@@ -197,4 +198,20 @@ MUTANTS = [
     mutant("ensemble-misses-restarted-rows", "a restarted actor's lower row offset counts as missed",
            SERVICE_TESTS,
            ("services/ensemble/service.py", "max(seq - seen[sender], 0)", "abs(seq - seen[sender])")),
+    # The hand-written gradients of common/manual_gsac.py.
+    mutant("manual-no-squash-gradient", "log pi's tanh-correction term left out of dlogpi/du",
+           MANUAL_TESTS,
+           (MANUAL, " + 2.0 * d_logp * self.tanh_pre", "")),
+    mutant("manual-no-clamp-mask", "log sigma's gradient passed through the clamp", MANUAL_TESTS,
+           (MANUAL, "(d_pre * self.std_noise - d_logp) * self.inside",
+            "(d_pre * self.std_noise - d_logp)")),
+    mutant("manual-min-tie-to-q1", "a critic tie sends the whole gradient to Q1", MANUAL_TESTS,
+           (MANUAL, "torch.where(q1 == q2, 0.5, (q1 < q2).float())", "(q1 <= q2).float()")),
+    mutant("manual-distill-no-tanh-jacobian", "the distillation term's gradient skips tanh'",
+           MANUAL_TESTS,
+           (MANUAL, "(c_mean - distilled) * (1.0 - c_mean ** 2)", "(c_mean - distilled)")),
+    mutant("manual-relu-mask-on-wrong-layer", "a ReLU's gradient masked by the layer's input",
+           MANUAL_TESTS,
+           (MANUAL, "threshold_backward(dy.mm(weight), inputs[i], 0.0)",
+            "threshold_backward(dy.mm(weight), inputs[i - 1] if i > 1 else inputs[i], 0.0)")),
 ]
