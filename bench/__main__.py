@@ -51,11 +51,11 @@ def bench_update(args: argparse.Namespace) -> dict:
     rows = {}
     for method in ("bagsac", "sac"):
         rows[method] = r = update.measure(method, batch=256)
-        bound = 1e3 / r["compute_bound_ms"]
-        print(f"  update {method:7s} reference {r['reference']['updates_per_s']:6.1f}/s  fast "
-              f"{r['fast']['updates_per_s']:6.1f}/s ({r['speedup']:.2f}x); compute bound "
-              f"{bound:6.1f}/s ({r['sgemm_gflop_per_s']:.0f} GFLOP/s sgemm), fast path at "
-              f"{r['fast']['compute_bound_fraction']:.0%} of it", flush=True)
+        paths = "  ".join(f"{name} {row['updates_per_s']:6.1f}/s (x{row['speedup']:.2f})"
+                          for name, row in r["paths"].items())
+        print(f"  update {method:7s} {paths}; compute bound {1e3 / r['compute_bound_ms']:6.1f}/s "
+              f"({r['sgemm_gflop_per_s']:.0f} GFLOP/s sgemm), compiled at "
+              f"{r['paths']['compiled']['compute_bound_fraction']:.0%} of it", flush=True)
     return rows
 
 

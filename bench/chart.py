@@ -9,6 +9,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+PATH_COLOURS = {"reference": "#9e9e9e", "autograd": "#98df8a", "manual": "#2ca02c",
+                "compiled": "#1b5e20"}
+
 
 def _bars(ax, labels: list[str], values: list[float], colours: list[str]) -> None:
     bars = ax.bar(labels, values, color=colours)
@@ -38,10 +41,13 @@ def draw(result: dict, path: Path) -> None:
         elif name == "update":
             labels, values, colours = [], [], []
             for method, row in data.items():
-                labels += [f"{method}\nreference", f"{method}\nfast", f"{method}\ncompute bound"]
-                values += [row["reference"]["updates_per_s"], row["fast"]["updates_per_s"],
-                           1e3 / row["compute_bound_ms"]]
-                colours += ["#9e9e9e", "#2ca02c", "#d9d9d9"]
+                for path, path_row in row["paths"].items():
+                    labels.append(f"{method}\n{path}")
+                    values.append(path_row["updates_per_s"])
+                    colours.append(PATH_COLOURS[path])
+                labels.append(f"{method}\ncompute bound")
+                values.append(1e3 / row["compute_bound_ms"])
+                colours.append("#d9d9d9")
             _bars(ax, labels, values, colours)
             ax.set_title("GSAC update, batch 256, one thread")
             ax.set_ylabel("updates/s")

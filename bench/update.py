@@ -1,15 +1,18 @@
-"""Isolated GSAC update rate: the reference update (bench/reference_gsac.py) vs the fast one
-(common.gsac), side by side in one process, one torch thread, on one fixed random minibatch.
+"""Isolated GSAC update rate of every update path, side by side in one process, one torch
+thread, on one fixed random minibatch: the reference (bench/reference_gsac.py, the update as
+first written: one optimiser and backward per loss), `autograd` (common.gsac: one backward per
+step, the fused Adam kernel), `manual` (common.manual_gsac: gradients written out, no autograd)
+and `compiled` (manual through torch.compile). The last three are `sac.update`'s choices.
 
-The two learners take turns, a block of updates each, for `repeats` rounds; each is timed by
+The learners take turns, a block of updates each, for `repeats` rounds; each is timed by
 wall clock and by the thread's CPU time (on a shared machine the CPU time is the steadier of
 the two: it leaves out the time the process was descheduled). Figures are medians over the
-rounds; the speedup is the median of the per-round ratios. Also reported: page faults per
-update (glibc hands out fresh pages for 128 KB+ tensors whenever it has trimmed its heap; how
-often varies from run to run, a few hundred faults cost ~0.5 ms here), the FLOPs of one update
-(torch.utils.flop_counter), the sgemm rate on the update's own matmul shapes (every mm / addmm
-of one update, replayed back to back), the compute bound they give (FLOPs / that rate) and the
-fraction of it each path reaches (bound / CPU time per update).
+rounds; a path's speedup is the median of its per-round ratios to the reference. Also reported:
+page faults per update (glibc hands out fresh pages for 128 KB+ tensors whenever it has trimmed
+its heap; a few hundred faults cost ~0.5 ms here), the FLOPs of one update
+(torch.utils.flop_counter), the sgemm rate on the manual update's own matmul shapes (every mm /
+addmm of one update, replayed back to back), the compute bound they give (FLOPs / that rate)
+and the fraction of it each path reaches (bound / CPU time per update).
 
 `python -m bench.update` prints a table and writes bench-results/update.json.
 """
@@ -32,11 +35,19 @@ from torch.utils.flop_counter import FlopCounterMode
 from bench.reference_gsac import ReferenceGSACLearner
 from common.config import RunConfig, preset
 from common.gsac import GSACLearner, to_tensors, transition_columns
+from common.manual_gsac import ManualGradientGSACLearner
 
 OUT = Path("bench-results")
 LAMBDA = 0.1
 UPDATES_PER_BLOCK = 10
 WARMUP_UPDATES = 10
+# every way to run one update, the readable reference first (its speedup is 1 by definition)
+PATHS: dict[str, Callable[[RunConfig], Any]] = {
+    "reference": ReferenceGSACLearner,
+    "autograd": GSACLearner,
+    "manual": ManualGradientGSACLearner,
+    "compiled": lambda cfg: ManualGradientGSACLearner(cfg, compiled=True),
+}
 RUSAGE = getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF)
 
 Operands = tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple[int, ...]]
@@ -102,7 +113,7 @@ def time_block(update: Callable[[], Any], n: int) -> tuple[float, float, float]:
 
 
 def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
-    """Reference vs fast update of `method` at `batch`, interleaved; see the module docstring."""
+    """Every update path of `method` at `batch`, interleaved; see the module docstring."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -110,15 +121,17 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
         cfg.sac.batch_size = batch
         cfg.validate()
         data = fixed_batch(cfg, batch)
-        learners = {"reference": ReferenceGSACLearner(cfg), "fast": GSACLearner(cfg)}
+        learners = {name: make(cfg) for name, make in PATHS.items()}
         updates = {name: (lambda l=learner: l.update(data, LAMBDA)) for name, learner in learners.items()}
-        for update in updates.values():
+        for update in updates.values():  # the compiled path compiles here
             for _ in range(WARMUP_UPDATES):
                 update()
-        flops = {name: update_flops(update) for name, update in updates.items()}
+        # Inductor's kernels are not torch ops, so the compiled path's FLOPs are the manual one's
+        flops = {name: update_flops(updates[name]) for name in PATHS if name != "compiled"}
+        flops["compiled"] = flops["manual"]
         shapes = MatmulShapes()
         with shapes:
-            updates["fast"]()
+            updates["manual"]()
         gemm_flops, gemm_seconds = sgemm_peak(shapes.operands)
 
         rounds: dict[str, list[tuple[float, float, float]]] = {name: [] for name in updates}
@@ -129,7 +142,8 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
         torch.set_num_threads(threads)
 
     peak = gemm_flops / gemm_seconds
-    bound_s = flops["fast"] / peak
+    bound_s = flops["manual"] / peak
+    ref = rounds["reference"]
     rows = {}
     for name, samples in rounds.items():
         wall = statistics.median(s[0] for s in samples)
@@ -138,13 +152,12 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
                       "cpu_ms_per_update": cpu * 1e3, "cpu_updates_per_s": 1.0 / cpu,
                       "page_faults_per_update": statistics.median(s[2] for s in samples),
                       "mflop_per_update": flops[name] / 1e6,
-                      "compute_bound_fraction": bound_s / cpu}
-    ref, fast = rounds["reference"], rounds["fast"]
+                      "compute_bound_fraction": bound_s / cpu,
+                      "speedup": statistics.median(r[0] / f[0] for r, f in zip(ref, samples)),
+                      "cpu_speedup": statistics.median(r[1] / f[1] for r, f in zip(ref, samples))}
     return {
         "method": method, "batch": batch, "threads": 1, "repeats": repeats,
-        "updates_per_block": UPDATES_PER_BLOCK, **rows,
-        "speedup": statistics.median(r[0] / f[0] for r, f in zip(ref, fast)),
-        "cpu_speedup": statistics.median(r[1] / f[1] for r, f in zip(ref, fast)),
+        "updates_per_block": UPDATES_PER_BLOCK, "paths": rows,
         "matmuls_per_update": len(shapes.operands),
         "sgemm_gflop_per_s": peak / 1e9,
         "compute_bound_ms": bound_s * 1e3,
@@ -152,19 +165,18 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
-    print("| method | path | ms/update | updates/s | CPU ms/update | page faults | MFLOP | "
-          "of compute bound |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| method | path | ms/update | updates/s | vs reference | CPU ms/update | page faults "
+          "| MFLOP | of compute bound |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in results:
-        for path in ("reference", "fast"):
-            row = r[path]
+        for path, row in r["paths"].items():
             print(f"| {r['method']} | {path} | {row['ms_per_update']:.2f} | {row['updates_per_s']:.0f} | "
-                  f"{row['cpu_ms_per_update']:.2f} | {row['page_faults_per_update']:.0f} | "
-                  f"{row['mflop_per_update']:.0f} | {row['compute_bound_fraction']:.0%} |")
+                  f"x{row['speedup']:.2f} | {row['cpu_ms_per_update']:.2f} | "
+                  f"{row['page_faults_per_update']:.0f} | {row['mflop_per_update']:.0f} | "
+                  f"{row['compute_bound_fraction']:.0%} |")
     for r in results:
-        print(f"{r['method']}: fast x{r['speedup']:.2f} (CPU time x{r['cpu_speedup']:.2f}); sgemm on "
-              f"the update's {r['matmuls_per_update']} matmul shapes {r['sgemm_gflop_per_s']:.0f} "
-              f"GFLOP/s -> compute bound {r['compute_bound_ms']:.2f} ms")
+        print(f"{r['method']}: sgemm on the manual update's {r['matmuls_per_update']} matmul shapes "
+              f"{r['sgemm_gflop_per_s']:.0f} GFLOP/s -> compute bound {r['compute_bound_ms']:.2f} ms")
 
 
 def main() -> None:
