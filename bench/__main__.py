@@ -1,12 +1,13 @@
 """`make bench`: every speed figure of the README, side by side in one run on this machine.
 
 1. `sim`: env steps/s of stock vs accelerated highway-env (bench/sim.py);
-2. `update`: the isolated GSAC update rate, reference vs fast path, beside its compute bound
+2. `update`: the isolated GSAC update rate of every update path, beside its compute bound
    (bench/update.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
 3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation
    and the limit they set on this machine's cores; then training throughput of the serial
    trainer and of the cluster with 1 and 2 actors, each process's CPU share, and the fraction
-   of the limit reached (bench/costs.py, bench/throughput.py).
+   of the limit reached (bench/costs.py, bench/throughput.py); every run with `--update`
+   (default compiled, as the paper-protocol command).
 
 Writes bench-results/bench.json and bench-results/bench.png. Run nothing else meanwhile: the
 ratios are only meaningful on an otherwise idle machine.
@@ -23,6 +24,7 @@ import time
 
 from bench import checkpoint, costs, sim, throughput, update
 from bench.throughput import OUT, Setting
+from common.config import UPDATE_MODES
 from common.procstat import usable_cpus
 
 ENVS = ("highway-v0", "highway-fast-v0")
@@ -70,7 +72,7 @@ def bench_throughput(args: argparse.Namespace) -> dict:
     rows = {}
     cpus = usable_cpus()
     for i, env_id in enumerate(ENVS):
-        setting = Setting(args.method, args.level, env_id, args.steps)
+        setting = Setting(args.method, args.level, env_id, args.steps, args.update)
         cfg = throughput.bench_config(setting, "costs")
         cost = costs.measure_costs(cfg)
         ceiling, bound_by = costs.limit(cost, cfg.train.updates_per_step, cpus)
@@ -104,6 +106,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000, help="env steps of each throughput run")
     parser.add_argument("--sim-steps", type=int, default=600, help="env steps of each sim measurement")
     parser.add_argument("--port", type=int, default=7547)
+    parser.add_argument("--update", default="compiled", choices=UPDATE_MODES,
+                        help="sac.update of the throughput runs, serial and cluster alike")
     args = parser.parse_args()
     OUT.mkdir(exist_ok=True)
     shutil.rmtree(OUT / "runs", ignore_errors=True)  # every bench run starts its runs afresh

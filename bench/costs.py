@@ -13,9 +13,10 @@ import numpy as np
 import torch
 
 from common.acting import ActingPolicy, EnvLoop
+from common.builder import make_training_learner
 from common.config import RunConfig
 from common.ensemble import DisagreementEnsemble
-from common.gsac import GSACLearner, to_tensors, transition_columns
+from common.gsac import to_tensors, transition_columns
 from common.pomdp import PomdpEnv
 from common.replay import ReplayBuffer
 
@@ -42,7 +43,7 @@ def measure_costs(cfg: RunConfig, env_steps: int = 400, updates: int = 200) -> d
 
     costs = {"env_step_s": _seconds_each(env_step, env_steps)}
     loop.env.close()
-    learner = GSACLearner(cfg)
+    learner = make_training_learner(cfg)
     costs["update_s"] = _seconds_each(
         lambda: learner.update(to_tensors(replay.sample(cfg.sac.batch_size)), 0.1), updates)
     costs["ensemble_step_s"] = 0.0

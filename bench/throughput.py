@@ -27,11 +27,13 @@ class Setting:
     level: str
     env: str
     steps: int
+    update: str  # sac.update
 
 
 def bench_config(setting: Setting, run_id: str):
     cfg = preset(setting.method, level=setting.level, env_id=setting.env, seed=0,
                  total_steps=setting.steps)
+    cfg.sac.update = setting.update
     cfg.run_id = run_id
     cfg.runs_dir = str(OUT / "runs")
     cfg.train.eval_episodes = 0
@@ -54,6 +56,7 @@ def run_cluster(setting: Setting, actors: int, port: int) -> dict:
             "--level", setting.level, "--env", setting.env, "--steps", str(setting.steps),
             "--seed", "0", "--run-id", run_id, "--runs-dir", cfg.runs_dir, "--actors", str(actors),
             "--port", str(port), "--refresh", "5", "--set", "train.eval_episodes=0",
+            "--set", f"sac.update={setting.update}",
             "--set", "cluster.eval_actor=false"]
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=1800)
     if proc.returncode != 0:

@@ -51,6 +51,15 @@ def make_learner(cfg: RunConfig) -> GSACLearner:
     return ManualGradientGSACLearner(cfg, compiled=cfg.sac.update == "compiled")
 
 
+def make_training_learner(cfg: RunConfig) -> GSACLearner:
+    """make_learner for a process that trains: a compiled update is compiled before it returns,
+    so that no update waits for it (~20 s the first time on a machine, ~4 s from the cache)."""
+    learner = make_learner(cfg)
+    if isinstance(learner, ManualGradientGSACLearner):
+        learner.compile_now()
+    return learner
+
+
 def make_initial_policy(cfg: RunConfig) -> ActingPolicy:
     """The learner's initial actors (policy version 0), for a process that acts on its own."""
     return ActingPolicy(make_learner(cfg).policy_modules())

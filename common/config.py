@@ -153,8 +153,10 @@ class ClusterConfig:
     # the actors whenever the env step costs more than the update (measured in `make bench`).
     pin_learner: bool = False
     # the learner waits rather than update with a lambda_t computed more than this many env
-    # steps before its own count (ensemble-driven schedules only)
-    max_lambda_lag: int = 64
+    # steps before its own count (ensemble-driven schedules only). At 64 the learner with the
+    # compiled update waited on the ensemble 18% of the time (highway-fast-v0, 2 actors); at
+    # 256 8%, the mean lag 34 steps (highway-v0: 10)
+    max_lambda_lag: int = 256
     stall_timeout_s: float = 300.0  # the run fails when no env step or update happens this long
     lambda_timeout_s: float = 60.0  # ... or when lambda_t stops arriving while expected
     # `make up`'s router admits only the run's services (random usrpwd credentials per run) and

@@ -31,7 +31,7 @@ from torch import nn
 
 from common import losses
 from common.config import RunConfig
-from common.gsac import METRICS, Batch, GSACLearner, UpdateMetrics
+from common.gsac import METRICS, Batch, GSACLearner, UpdateMetrics, transition_columns
 from common.networks import LOG_STD_MAX, LOG_STD_MIN, SquashedGaussianActor, TwinCritic
 
 Layers = list[nn.Linear]
@@ -148,6 +148,17 @@ class ManualGradientGSACLearner(GSACLearner):
             for name in ("_critic_grads", "_actor_grads", "_distill_grads"):
                 setattr(self, name, torch.compile(getattr(self, name), fullgraph=True,
                                                   dynamic=False, options=COMPILE_OPTIONS))
+
+    def compile_now(self) -> None:
+        """Compile the gradient functions (a no-op unless `compiled`) with one update of a
+        throwaway learner on a zero batch, the process's random state left as it was: the first
+        real update then finds them compiled (Inductor's code does not depend on the weights)."""
+        if not self.compiled:
+            return
+        zeros = {k: torch.zeros(self.cfg.sac.batch_size, *shape)
+                 for k, shape in transition_columns(self.cfg).items()}
+        with torch.random.fork_rng():
+            ManualGradientGSACLearner(self.cfg, compiled=True).update(zeros, 0.0)
 
     @torch.no_grad()
     def update(self, batch: Batch, lam: float) -> UpdateMetrics:

@@ -123,7 +123,7 @@ class LearnerService:
         self.ctx = ServiceContext("learner", argv, __doc__ or "", self.counters, send_blueprint=True)
         ctx, cfg = self.ctx, self.ctx.cfg
         builder.seed_process(cfg.train.seed, cfg.train.torch_threads)
-        self.learner = builder.make_learner(cfg)
+        self.learner = builder.make_training_learner(cfg)
         self.initial_weights = builder.learner_fingerprint(self.learner)
         self.policy = ActingPolicy(self.learner.policy_modules())
         self.replay = builder.make_replay(cfg)

@@ -47,7 +47,7 @@ class SerialTrainer:
         write_config(self.run_dir, cfg)
         self.checkpoint_path = rundir.checkpoint_path(self.run_dir, "serial")
         self.quiet = quiet
-        self.learner = builder.make_learner(cfg)
+        self.learner = builder.make_training_learner(cfg)
         self.initial_weights = builder.learner_fingerprint(self.learner)
         self.policy = ActingPolicy(self.learner.policy_modules())
         self.loop = EnvLoop(builder.make_actor_env(cfg), self.policy, cfg)
