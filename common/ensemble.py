@@ -13,6 +13,7 @@ import torch
 
 from common import losses
 from common.config import ACTION_DIM, RunConfig
+from common.gsac import FusedAdam
 from common.networks import BatchedEnsemble
 from common.replay import ReplayBuffer
 
@@ -28,7 +29,7 @@ class DisagreementEnsemble:
         # Members differ only by their random init (paper Sec. 3.3.1), drawn from `seed`.
         self.model = BatchedEnsemble(ens.num_members, in_dim, self.state_dim, ens.hidden_size,
                                      ens.num_layers, generator=torch.Generator().manual_seed(seed))
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=ens.lr, fused=True)
+        self.optimizer = FusedAdam(list(self.model.parameters()), lr=ens.lr)
         self.replay = ReplayBuffer(ens.buffer_size, {"input": (in_dim,), "target": (self.state_dim,)},
                                    seed)
         self.updates = 0
@@ -69,15 +70,18 @@ class DisagreementEnsemble:
     def train_step(self) -> float | None:
         """One Adam step, each member on its own uniform minibatch (drawn with replacement from
         whatever the replay holds, so training starts with the first transition, as in
-        Algorithm 1); None only while the replay is empty."""
+        Algorithm 1); None only while the replay is empty. The gradient of the summed members'
+        MSE is written out (BatchedEnsemble.backward), as autograd would find it."""
         if self.replay.size == 0:
             return None
         idx = self.replay.sample_index((self.model.members, self.cfg.ensemble.batch_size))
         x = torch.from_numpy(self.replay.data["input"][idx])
         y = torch.from_numpy(self.replay.data["target"][idx])
-        loss = losses.ensemble_loss(self.model(x), y)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
+        with torch.no_grad():
+            prediction, inputs = self.model.forward_with_inputs(x)
+            loss = losses.ensemble_loss(prediction, y)
+            # d/dprediction of sum_i mean_(B, D) (prediction_i - y_i)^2
+            d_prediction = (prediction - y) * (2.0 / (y.shape[1] * y.shape[2]))
+            self.optimizer.step(self.model.backward(inputs, d_prediction))
         self.updates += 1
         return loss.item() / self.model.members

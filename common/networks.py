@@ -99,11 +99,31 @@ class BatchedEnsemble(nn.Module):
         self.members = members
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_with_inputs(x)[0]
+
+    def forward_with_inputs(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """The output and the input of each layer (for `backward`)."""
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.members, -1, -1)
+        inputs = []
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            inputs.append(x)
             x = torch.baddbmm(b, x, w)
             if i < last:
                 x = torch.relu(x)
-        return x
+        return x, inputs
+
+    def backward(self, inputs: list[torch.Tensor], d_out: torch.Tensor) -> list[torch.Tensor]:
+        """Gradients of every parameter, in `parameters()` order (weights, then biases), for an
+        upstream gradient d_out (N, B, out): per layer dW = x^T dy, db = sum_B dy, and dx = dy W^T
+        masked where the ReLU that made x was off."""
+        d_weights, d_biases = [], []
+        dy = d_out
+        for i in range(len(self.weights) - 1, -1, -1):
+            d_weights.insert(0, torch.bmm(inputs[i].transpose(1, 2), dy))
+            d_biases.insert(0, dy.sum(1, keepdim=True))
+            if i > 0:
+                dy = torch.ops.aten.threshold_backward(
+                    torch.bmm(dy, self.weights[i].transpose(1, 2)), inputs[i], 0.0)
+        return d_weights + d_biases

@@ -214,4 +214,9 @@ MUTANTS = [
            MANUAL_TESTS,
            (MANUAL, "threshold_backward(dy.mm(weight), inputs[i], 0.0)",
             "threshold_backward(dy.mm(weight), inputs[i - 1] if i > 1 else inputs[i], 0.0)")),
+mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ignores its ReLUs",
+           ("tests/test_ensemble.py",),
+           ("common/networks.py", """dy = torch.ops.aten.threshold_backward(
+                    torch.bmm(dy, self.weights[i].transpose(1, 2)), inputs[i], 0.0)""",
+            "dy = torch.bmm(dy, self.weights[i].transpose(1, 2))")),
 ]

@@ -1,7 +1,12 @@
 """The forward-model ensemble: prediction targets, training, and epistemic disagreement."""
 
+import copy
+
 import numpy as np
 import pytest
+import torch
+
+from common import losses
 
 from common.config import preset
 from common.ensemble import DisagreementEnsemble
@@ -63,10 +68,37 @@ def test_each_member_trains_on_its_own_minibatch(rng):
     ens = DisagreementEnsemble(cfg, seed=0)
     ens.observe(transitions(1000, rng))
     inputs = []
-    ens.model.register_forward_pre_hook(lambda module, args: inputs.append(args[0]))
+    forward = ens.model.forward_with_inputs
+    ens.model.forward_with_inputs = lambda x: inputs.append(x) or forward(x)
     ens.train_step()
     (x,) = inputs
     n, b = cfg.ensemble.num_members, cfg.ensemble.batch_size
     assert x.shape == (n, b, cfg.history_dim + 2)
     batches = [{tuple(row) for row in member.tolist()} for member in x]
     assert all(batches[i] != batches[j] for i in range(n) for j in range(i + 1, n))
+
+
+def test_written_out_gradient_steps_as_autograd_and_torch_adam_do(rng):
+    """train_step's hand-written backward and FusedAdam against loss.backward() and
+    torch.optim.Adam(fused=True) on the same minibatches, 10 steps: equal to float32 rounding
+    (the bmm's sums run in another order), each member on its own minibatch."""
+    cfg = preset("bagsac").validate()
+    ens = DisagreementEnsemble(cfg, seed=0)
+    ens.observe(transitions(600, rng))
+    model = copy.deepcopy(ens.model)
+    adam = torch.optim.Adam(model.parameters(), lr=cfg.ensemble.lr, fused=True)
+    batches = []
+    sample = ens.replay.sample_index
+    ens.replay.sample_index = lambda shape: batches.append(sample(shape)) or batches[-1]
+    for _ in range(10):
+        loss = ens.train_step()
+        idx = batches[-1]
+        x = torch.from_numpy(ens.replay.data["input"][idx])
+        y = torch.from_numpy(ens.replay.data["target"][idx])
+        ref_loss = losses.ensemble_loss(model(x), y)
+        adam.zero_grad()
+        ref_loss.backward()
+        adam.step()
+        assert loss == pytest.approx(ref_loss.item() / cfg.ensemble.num_members, rel=1e-5)
+        for mine, ref in zip(ens.model.parameters(), model.parameters()):
+            assert (mine - ref).abs().max().item() < 2e-6
