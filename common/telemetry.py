@@ -152,12 +152,31 @@ class Telemetry:
         self.set_time(TIMELINE, env_step)
         for entity, value in values.items():
             if value is not None and math.isfinite(value):
-                if entity not in self.styled:
-                    self.styled.add(entity)
-                    style = layout.series_style(entity)
-                    if style is not None:
-                        self.log(entity, style, static=True)
+                self._style(entity)
                 self.log(entity, rr.Scalars(float(value)))
+
+    def scalar_rows(self, rows: list[tuple[int, dict[str, float]]]) -> None:
+        """`scalars` for many env steps at once: one columnar send per entity (a per-row
+        `scalars` call costs ~65 us per entity here, a batch of 8 rows about as much as one)."""
+        series: dict[str, tuple[list[int], list[float]]] = {}
+        for env_step, values in rows:
+            for entity, value in values.items():
+                if value is not None and math.isfinite(value):
+                    steps, points = series.setdefault(entity, ([], []))
+                    steps.append(int(env_step))
+                    points.append(float(value))
+        for entity, (steps, points) in series.items():
+            self._style(entity)
+            self.send_columns(entity, [rr.TimeColumn(TIMELINE, sequence=steps)],
+                              rr.Scalars.columns(scalars=points))
+
+    def _style(self, entity: str) -> None:
+        """Send an entity's legend name and colour, static, the first time it is logged."""
+        if entity not in self.styled:
+            self.styled.add(entity)
+            style = layout.series_style(entity)
+            if style is not None:
+                self.log(entity, style, static=True)
 
     def _log_run_statics(self, cfg: RunConfig) -> None:
         """The text panel; lambda_min and lambda_max as lines over the run and a vertical

@@ -85,6 +85,28 @@ def test_the_text_panel_and_the_static_series(cfg, tmp_path):
     assert steps.tolist() == [g.warmup_steps] * 2 and values.tolist() == [0.0, 1.0]
 
 
+def test_scalar_rows_records_what_per_row_scalars_would(tmp_path):
+    """The batched form (the ensemble's, one send per entity per message) against `scalars`
+    row by row: the same steps and values read back, non-finite values skipped alike."""
+    rows = [(10, {"guidance/lambda": 0.5, "disagreement/log10_u": -1.0}),
+            (11, {"guidance/lambda": 0.4, "disagreement/log10_u": float("nan")}),
+            (12, {"guidance/lambda": 0.3, "disagreement/log10_u": -2.0, "guidance/normalised_u": 1.0})]
+    one_by_one, batched = (Telemetry(tmp_path / name, "ensemble-0", "rows")
+                           for name in ("one", "batched"))
+    for step, values in rows:
+        one_by_one.scalars(step, values)
+    batched.scalar_rows(rows)
+    for tel in (one_by_one, batched):
+        tel.close()
+    a, b = read_rrd_scalars(one_by_one.path), read_rrd_scalars(batched.path)
+    assert a.keys() == b.keys() == {"/guidance/lambda", "/disagreement/log10_u",
+                                    "/guidance/normalised_u"}
+    for entity in a:
+        assert a[entity][0].tolist() == b[entity][0].tolist()
+        assert a[entity][1].tolist() == b[entity][1].tolist()
+    assert b["/disagreement/log10_u"][0].tolist() == [10, 12]
+
+
 def test_a_live_stream_follows(cfg, tmp_path):
     path = tmp_path / "live.rbl"
     layout.blueprint(cfg, live=True).save(telemetry.APPLICATION_ID, str(path))

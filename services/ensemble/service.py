@@ -90,18 +90,20 @@ class EnsembleService:
     def _score(self, arrays: dict[str, Any]) -> None:
         ctx, cfg = self.ctx, self.ctx.cfg
         u_batch = self.ensemble.observe(arrays)
+        logged: list[tuple[int, dict[str, float]]] = []
         # the surplus of the run is not scored; the last lambda still goes out
         for _, u, lam in score_rows(u_batch, self.env_step, cfg.train.total_steps,
                                     self.warmup_origin, self.schedule):
             calib = self.schedule.calibration()
             self.ensemble.train_step()
-            ctx.telemetry.scalars(self.env_step, guidance_entities(lam, u, calib))
+            logged.append((self.env_step, guidance_entities(lam, u, calib)))
             self.last = {"lambda": lam, "u": u, "u_lo": calib.get("u_lo"), "u_hi": calib.get("u_hi")}
             self.env_step += 1
             self.scored += 1
             every = cfg.train.checkpoint_every
             if every and self.env_step % every == 0 and self.env_step < cfg.train.total_steps:
                 self._checkpoint()
+        ctx.telemetry.scalar_rows(logged)
         self._publish_lambda()
 
     def _checkpoint(self) -> None:
