@@ -7,6 +7,7 @@ most one core's worth of updates: `1 / (updates per step x update)`.
 
 from __future__ import annotations
 
+import statistics
 import time
 
 import numpy as np
@@ -28,8 +29,11 @@ def _seconds_each(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats
 
 
-def measure_costs(cfg: RunConfig, env_steps: int = 400, updates: int = 200) -> dict[str, float]:
-    """Seconds per env step (acting included), per update and per ensemble step for `cfg`."""
+def measure_costs(cfg: RunConfig, env_steps: int = 400, updates: int = 200,
+                  rounds: int = 5) -> dict[str, float]:
+    """Seconds per env step (acting included), per update and per ensemble step for `cfg`:
+    each the median over `rounds` interleaved blocks (env steps, updates, ensemble steps, then
+    again), so that a burst of load on a shared machine moves one block, not one cost."""
     torch.manual_seed(0)
     torch.set_num_threads(1)
     loop = EnvLoop(PomdpEnv(cfg.env, cfg.pomdp, 0), ActingPolicy.fresh(cfg), cfg)
@@ -41,12 +45,12 @@ def measure_costs(cfg: RunConfig, env_steps: int = 400, updates: int = 200) -> d
         replay.add(transition)
         rows.append(transition)
 
-    costs = {"env_step_s": _seconds_each(env_step, env_steps)}
-    loop.env.close()
+    while replay.size < cfg.sac.batch_size:  # enough rows to sample a first minibatch
+        env_step()
     learner = make_training_learner(cfg)
-    costs["update_s"] = _seconds_each(
-        lambda: learner.update(to_tensors(replay.sample(cfg.sac.batch_size)), 0.1), updates)
-    costs["ensemble_step_s"] = 0.0
+    parts = {"env_step_s": (env_step, env_steps),
+             "update_s": (lambda: learner.update(to_tensors(replay.sample(cfg.sac.batch_size)),
+                                                 0.1), updates)}
     if cfg.ensemble.enabled:
         ensemble = DisagreementEnsemble(cfg, 0)
         ensemble.observe({k: np.asarray([r[k] for r in rows], dtype=np.float32) for k in rows[0]})
@@ -55,7 +59,14 @@ def measure_costs(cfg: RunConfig, env_steps: int = 400, updates: int = 200) -> d
         def ensemble_step() -> None:
             ensemble.observe(single)
             ensemble.train_step()
-        costs["ensemble_step_s"] = _seconds_each(ensemble_step, updates)
+        parts["ensemble_step_s"] = (ensemble_step, updates)
+    samples: dict[str, list[float]] = {name: [] for name in parts}
+    for _ in range(rounds):
+        for name, (fn, total) in parts.items():
+            samples[name].append(_seconds_each(fn, max(total // rounds, 1)))
+    loop.env.close()
+    costs = {name: statistics.median(values) for name, values in samples.items()}
+    costs.setdefault("ensemble_step_s", 0.0)
     return costs
 
 
