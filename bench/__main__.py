@@ -86,11 +86,16 @@ def bench_throughput(args: argparse.Namespace) -> dict:
             result = throughput.run_cluster(setting, actors, args.port + 10 * i + actors)
             result["x_serial"] = result["env_steps_per_s"] / row["serial"]["env_steps_per_s"]
             result["fraction_of_limit"] = result["env_steps_per_s"] / ceiling
-            row[f"cluster-{actors}"] = result
             shares = result["cpu"]["processes"] if result["cpu"] else {}
+            # each process's CPU per env step, to hold against the isolated costs above
+            result["cpu_ms_per_env_step"] = {n: 1e3 * p["share"] / result["env_steps_per_s"]
+                                             for n, p in shares.items()}
+            row[f"cluster-{actors}"] = result
             print(f"    cluster, {actors} actor(s): {result['env_steps_per_s']:.1f} env steps/s "
                   f"({result['x_serial']:.2f}x serial, {result['fraction_of_limit']:.0%} of the "
-                  f"limit); CPU shares " + ", ".join(f"{n} {p['share']:.2f}" for n, p in shares.items()),
+                  f"limit); CPU shares " + ", ".join(f"{n} {p['share']:.2f}" for n, p in shares.items())
+                  + "; CPU ms per env step " + ", ".join(
+                      f"{n} {ms:.2f}" for n, ms in result["cpu_ms_per_env_step"].items()),
                   flush=True)
         rows[env_id] = row
     return rows

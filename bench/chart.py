@@ -41,10 +41,10 @@ def draw(result: dict, path: Path) -> None:
         elif name == "update":
             labels, values, colours = [], [], []
             for method, row in data.items():
-                for path, path_row in row["paths"].items():
-                    labels.append(f"{method}\n{path}")
+                for update_path, path_row in row["paths"].items():
+                    labels.append(f"{method}\n{update_path}")
                     values.append(path_row["updates_per_s"])
-                    colours.append(PATH_COLOURS[path])
+                    colours.append(PATH_COLOURS[update_path])
                 labels.append(f"{method}\ncompute bound")
                 values.append(1e3 / row["compute_bound_ms"])
                 colours.append("#d9d9d9")
