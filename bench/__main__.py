@@ -5,7 +5,8 @@
    (bench/update.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
 3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation
    and the limit they set on this machine's cores; then training throughput of the serial
-   trainer and of the cluster with 1 and 2 actors, each process's CPU share, and the fraction
+   trainer (before and after the clusters; the ratios are to their mean) and of the cluster
+   with 1 and 2 actors, each process's CPU share and CPU per env step, and the fraction
    of the limit reached (bench/costs.py, bench/throughput.py); every run with `--update`
    (default compiled, as the paper-protocol command).
 
@@ -76,14 +77,23 @@ def bench_throughput(args: argparse.Namespace) -> dict:
         cfg = throughput.bench_config(setting, "costs")
         cost = costs.measure_costs(cfg)
         ceiling, bound_by = costs.limit(cost, cfg.train.updates_per_step, cpus)
+        first_serial = throughput.run_serial(setting)
         row = {"costs": cost, "limit_env_steps_per_s": ceiling, "limit_set_by": bound_by, "cpus": cpus,
-               "serial": throughput.run_serial(setting)}
+               "serial": first_serial}
         print(f"  {env_id}: env step {cost['env_step_s'] * 1e3:.2f} ms, update "
               f"{cost['update_s'] * 1e3:.2f} ms, ensemble {cost['ensemble_step_s'] * 1e3:.2f} ms "
               f"-> limit {ceiling:.1f} env steps/s ({bound_by}); serial "
               f"{row['serial']['env_steps_per_s']:.1f}", flush=True)
-        for actors in (1, 2):
-            result = throughput.run_cluster(setting, actors, args.port + 10 * i + actors)
+        clusters = {actors: throughput.run_cluster(setting, actors, args.port + 10 * i + actors)
+                    for actors in (1, 2)}
+        # serial again after the clusters: the ratios are to the mean of the two serial runs,
+        # so that a drift of the machine's speed over the minutes between them cancels
+        second = throughput.run_serial(setting, repeat=1)["env_steps_per_s"]
+        row["serial"]["runs_env_steps_per_s"] = [first_serial["env_steps_per_s"], second]
+        row["serial"]["env_steps_per_s"] = (first_serial["env_steps_per_s"] + second) / 2
+        print(f"    serial again {second:.1f} env steps/s; the mean of the two, "
+              f"{row['serial']['env_steps_per_s']:.1f}, is the ratios' base", flush=True)
+        for actors, result in clusters.items():
             result["x_serial"] = result["env_steps_per_s"] / row["serial"]["env_steps_per_s"]
             result["fraction_of_limit"] = result["env_steps_per_s"] / ceiling
             shares = result["cpu"]["processes"] if result["cpu"] else {}

@@ -41,9 +41,10 @@ def bench_config(setting: Setting, run_id: str):
     return cfg.validate()
 
 
-def run_serial(setting: Setting) -> dict:
-    """The serial trainer's training throughput."""
-    summary = SerialTrainer(bench_config(setting, f"bench-serial-{setting.env}"), quiet=True).run()
+def run_serial(setting: Setting, repeat: int = 0) -> dict:
+    """The serial trainer's training throughput (`repeat`: which of several runs, in its id)."""
+    run_id = f"bench-serial-{setting.env}" + (f"-{repeat}" if repeat else "")
+    summary = SerialTrainer(bench_config(setting, run_id), quiet=True).run()
     return {"env_steps_per_s": summary["env_steps_per_s"], "updates_per_s": summary["updates_per_s"],
             "env_steps": summary["env_steps"], "updates": summary["updates"]}
 
