@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from common import losses
-from common.config import RunConfig
+from common.config import ConfigError, RunConfig
 from common.gsac import METRICS, Batch, GSACLearner, UpdateMetrics, transition_columns
 from common.networks import LOG_STD_MAX, LOG_STD_MIN, SquashedGaussianActor, TwinCritic
 
@@ -157,8 +157,13 @@ class ManualGradientGSACLearner(GSACLearner):
             return
         zeros = {k: torch.zeros(self.cfg.sac.batch_size, *shape)
                  for k, shape in transition_columns(self.cfg).items()}
-        with torch.random.fork_rng():
-            ManualGradientGSACLearner(self.cfg, compiled=True).update(zeros, 0.0)
+        try:
+            with torch.random.fork_rng():
+                ManualGradientGSACLearner(self.cfg, compiled=True).update(zeros, 0.0)
+        except Exception as exc:  # Inductor's errors are many kinds; all mean the same here
+            why = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise ConfigError(f"sac.update: compiled, but torch.compile fails here ({why}); "
+                              "--set sac.update=manual needs no compiler") from exc
 
     @torch.no_grad()
     def update(self, batch: Batch, lam: float) -> UpdateMetrics:

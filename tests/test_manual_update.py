@@ -15,7 +15,7 @@ import torch
 
 from bench.update import fixed_batch
 from common.builder import make_learner
-from common.config import preset
+from common.config import ConfigError, preset
 from common.gsac import GSACLearner
 from common.manual_gsac import (CriticPass, ManualGradientGSACLearner, Sample, linears,
                                 mlp_backward, mlp_forward)
@@ -155,3 +155,18 @@ def test_sample_backward_matches_autograd_with_the_log_std_clamp_active():
                                    + (mean * d_mean).sum(), list(actor.parameters()))
     torch.testing.assert_close(grads, list(expected))
     assert expected[-1][3] == 0.0 and (sample.inside[:, 1] == 0).all()
+
+
+def test_a_compiled_update_that_cannot_compile_says_so_in_one_line():
+    cfg = preset("bagsac")
+    cfg.sac.update = "compiled"
+    learner = make_learner(cfg.validate())
+    failing = mock.Mock(side_effect=RuntimeError(  # as Inductor words it, hint line included
+        "InvalidCxxCompiler: No working C++ compiler\n\nSet TORCHDYNAMO_VERBOSE=1 for more"))
+    with mock.patch("common.manual_gsac.torch.compile", failing), \
+            pytest.raises(ConfigError) as caught:
+        learner.compile_now()
+    message = str(caught.value)
+    assert message.startswith("sac.update: compiled, but torch.compile fails here")
+    assert "No working C++ compiler" in message and "sac.update=manual" in message
+    assert "\n" not in message and "VERBOSE" not in message
