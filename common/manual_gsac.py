@@ -15,7 +15,7 @@ here a handful of matmuls per layer and a few fused elementwise expressions:
       dm = g_a (1 - a^2) + 2 g_l tanh(u),
       d log sigma = (g_a (1 - a^2) + 2 g_l tanh(u)) sigma eps - g_l,
   and log sigma is clamped, so its gradient passes only inside [LOG_STD_MIN, LOG_STD_MAX]
-  (`sample_backward`);
+  (`Sample.backward`);
 - a temperature's loss -(log alpha (log pi + H)).mean() gives d log alpha = -mean(log pi + H).
 
 It agrees with the autograd update to float32 rounding (tests/test_manual_update.py), not bit
@@ -89,14 +89,14 @@ class Sample:
         gauss_logp = (-0.5 * noise ** 2 - self.log_std - HALF_LOG_2PI).sum(-1)
         squash = (2.0 * (LOG_2 - pre_tanh - nn.functional.softplus(-2.0 * pre_tanh))).sum(-1)
         self.logp = gauss_logp - squash
-        self.tanh_pre = self.action  # tanh(u) is the action itself
 
     def backward(self, d_action: torch.Tensor, d_logp: torch.Tensor,
                  d_mean: torch.Tensor | None = None) -> list[torch.Tensor]:
         """Parameter gradients of the actor for upstream gradients of the action (B, A), the
-        log-probability (B,) and, optionally, extra ones of the mean (B, A)."""
+        log-probability (B,) and, optionally, extra ones of the pre-tanh mean (B, A)."""
         d_logp = d_logp.unsqueeze(-1)
-        d_pre = d_action * (1.0 - self.action ** 2) + 2.0 * d_logp * self.tanh_pre
+        # d a/du = 1 - a^2 and d log pi/du = 2 tanh(u) = 2 a, with a = tanh(u)
+        d_pre = d_action * (1.0 - self.action ** 2) + 2.0 * d_logp * self.action
         mean_grad = d_pre if d_mean is None else d_pre + d_mean
         log_std_grad = (d_pre * self.std_noise - d_logp) * self.inside
         grads, _ = mlp_backward(self.layers, self.inputs, torch.cat([mean_grad, log_std_grad], -1))

@@ -201,7 +201,7 @@ MUTANTS = [
     # The hand-written gradients of common/manual_gsac.py.
     mutant("manual-no-squash-gradient", "log pi's tanh-correction term left out of dlogpi/du",
            MANUAL_TESTS,
-           (MANUAL, " + 2.0 * d_logp * self.tanh_pre", "")),
+           (MANUAL, " + 2.0 * d_logp * self.action", "")),
     mutant("manual-no-clamp-mask", "log sigma's gradient passed through the clamp", MANUAL_TESTS,
            (MANUAL, "(d_pre * self.std_noise - d_logp) * self.inside",
             "(d_pre * self.std_noise - d_logp)")),
