@@ -75,6 +75,13 @@ def cluster(tmp_path_factory):
                  for r in session.liveliness().get(keys.all_alive, timeout=1.0) if r.ok}
         return expected <= names
     wait_for(alive, 90, "all services' liveliness tokens")
+    # Started now, while the run is surely on: it needs a few seconds to import torch before it
+    # asks the running services for their config, and a short run can be over by then.
+    conflicting = subprocess.Popen(
+        [sys.executable, "-m", "services.learner", "--config", str(run_dir / "config.json"),
+         "--instance", "9", "--connect", f"tcp/127.0.0.1:{PORT}", "--credentials",
+         str(run_dir / "secrets" / "learner-0.json"), "--set", "pomdp.history_length=2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     # Bad payloads under a service's own credentials on its own keys: dropped and counted.
     lam = {"schema": "bagsac.lambda", "version": 1, "sender": "ensemble-0", "env_step": 1,
@@ -105,11 +112,9 @@ def cluster(tmp_path_factory):
     time.sleep(1.0)  # the bad payloads reach every service; train actors stop at the run's end
     status = statuses()
     outsider_refused = _try_open(run_dir, None) is None
-    conflicting = subprocess.run(
-        [sys.executable, "-m", "services.learner", "--config", str(run_dir / "config.json"),
-         "--instance", "9", "--connect", f"tcp/127.0.0.1:{PORT}", "--credentials",
-         str(run_dir / "secrets" / "learner-0.json"), "--set", "pomdp.history_length=2"],
-        capture_output=True, text=True, timeout=120)
+    conflicting_out, conflicting_err = conflicting.communicate(timeout=120)
+    conflicting = subprocess.CompletedProcess(conflicting.args, conflicting.returncode,
+                                              conflicting_out, conflicting_err)
     out, _ = launcher.communicate(timeout=600)
     for s in (session, actor0, ensemble):
         s.close()

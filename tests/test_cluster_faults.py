@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from common import checkpoint
 from services.cluster.__main__ import pid_alive
 from tests.conftest import cluster_up_argv
 
@@ -116,6 +117,10 @@ def test_a_killed_learner_is_resumed_from_its_checkpoint_with_the_right_counts(t
     assert "learner exited with code -9" in summary["reason"]
     assert (run.run_dir / "checkpoints" / "learner-0.pt").exists()
     assert (run.run_dir / "checkpoints" / "ensemble-0.pt").exists()
+    # the kill lands at env step 650 or a little later (the launcher's progress lines are 0.5 s
+    # apart), so the learner's newest checkpoint is the one at 400 or, on a fast run, at 800
+    saved_at = sum(checkpoint.load(run.run_dir / "checkpoints" / "learner-0.pt")["inserted"].values())
+    assert saved_at in (400, 800)
 
     resume = subprocess.run(
         [sys.executable, "-m", "services.cluster", "up", "--config", str(run.run_dir / "config.json"),
@@ -125,7 +130,7 @@ def test_a_killed_learner_is_resumed_from_its_checkpoint_with_the_right_counts(t
     summary = json.loads((run.run_dir / "summary.json").read_text())
     assert summary["status"] == "done"
     assert summary["env_steps"] == 1200 and summary["updates"] == 1200 - 64 + 1
-    assert "resumed at env step 400" in (run.run_dir / "logs" / "learner-0.log").read_text()
+    assert f"resumed at env step {saved_at}" in (run.run_dir / "logs" / "learner-0.log").read_text()
     from common.metrics import read_metrics
     evals = [e["env_step"] for e in read_metrics(run.run_dir / "metrics.jsonl", "eval")]
     assert evals == [300, 600, 900, 1200]  # none lost, none twice: cut back to the checkpoint
