@@ -3,9 +3,12 @@ one's outputs; a resume needs the same config and a checkpoint to continue from.
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import shutil
 from pathlib import Path
+from typing import IO
 
 from common.config import ConfigError, RunConfig, config_differences
 
@@ -15,6 +18,28 @@ OUTPUTS = ("metrics.jsonl", "summary.json", "pids.json")
 
 def checkpoint_path(run_dir: Path, process: str) -> Path:
     return run_dir / CHECKPOINTS / f"{process}.pt"
+
+
+def hold_writer_lock(run_dir: Path, writer: str) -> IO[str]:
+    """An exclusive lock on `run_dir/<writer>.lock`, held while the returned file stays open
+    (the OS drops it when the process ends, however it ends). A second process that would write
+    the same files, say a stray learner joining a run as it ends, gets a ConfigError instead of
+    truncating them."""
+    path = run_dir / f"{writer}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = path.open("a+")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.seek(0)
+        holder = lock.read().strip() or "another process"
+        lock.close()
+        raise ConfigError(f"run_id: {holder} already writes the {writer}'s files in {run_dir}") from None
+    lock.seek(0)
+    lock.truncate()
+    lock.write(f"{writer} pid {os.getpid()}")
+    lock.flush()
+    return lock
 
 
 def status_of(run_dir: Path) -> str | None:

@@ -19,7 +19,7 @@ from common import checkpoint, logins, rundir, wire
 from common.acting import ActingPolicy
 from common.bus import DEFAULT_ENDPOINT, Node, open_session
 from common.cli import add_config_arguments, parse_config
-from common.config import RunConfig, config_differences, lookup
+from common.config import ConfigError, RunConfig, config_differences, lookup
 from common.keys import Keys
 from common.metrics import MetricsWriter
 from common.telemetry import Telemetry
@@ -101,7 +101,8 @@ class ServiceContext:
 
     def __init__(self, service: str, argv: list[str] | None, description: str,
                  status: Callable[[], dict[str, Any]], send_blueprint: bool = False,
-                 extra_args: Callable[[argparse.ArgumentParser], None] | None = None):
+                 extra_args: Callable[[argparse.ArgumentParser], None] | None = None,
+                 writes_run_files: bool = False):
         parser = service_parser(f"python -m services.{service}", description)
         if extra_args is not None:
             extra_args(parser)
@@ -118,6 +119,15 @@ class ServiceContext:
                                     router_log=f"{self.run_dir / 'logs' / 'router.log'} under "
                                                "make up, else the router's own log")
         refuse_if_config_differs(self.session, self.keys, cfg, self.name)
+        # the run's own files (metrics, summary) have one writer: a second is refused here,
+        # before it opens anything in the run directory
+        self.writer_lock = None
+        if writes_run_files:
+            try:
+                self.writer_lock = rundir.hold_writer_lock(self.run_dir, service)
+            except ConfigError as exc:
+                print(f"config error: {self.name}: {exc}", file=sys.stderr, flush=True)
+                raise SystemExit(2) from None
         self.schemas = wire.Schemas(cfg, weight_shapes(cfg))
         self._status = status
         self.started = time.monotonic()

@@ -105,3 +105,28 @@ def test_checkpoint_files_round_trip_tensors_generators_and_a_replay(tmp_path):
     assert (copy.size, copy.cursor) == (700, 700)
     assert np.array_equal(copy.data["r"][:700], replay.data["r"][:700])
     assert np.array_equal(copy.sample(16)["r"], replay.sample(16)["r"])  # same sampler state
+
+
+def test_a_second_writer_of_a_run_is_refused_until_the_first_ends(tmp_path):
+    """The learner's lock on its run directory: a second learner (another process, or another
+    open of the file here) gets one line naming the holder; once the first lets go, or dies
+    (the OS drops a dead process's lock), the run can be written again."""
+    first = rundir.hold_writer_lock(tmp_path, "learner")
+    with pytest.raises(ConfigError, match=rf"run_id: learner pid {os.getpid()} already writes"):
+        rundir.hold_writer_lock(tmp_path, "learner")
+    first.close()
+    rundir.hold_writer_lock(tmp_path, "learner").close()
+
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time; from pathlib import Path; from common import rundir; "
+        f"lock = rundir.hold_writer_lock(Path({str(tmp_path)!r}), 'learner'); print('held', flush=True); "
+        "time.sleep(60)")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(ConfigError, match=rf"learner pid {holder.pid} already writes"):
+            rundir.hold_writer_lock(tmp_path, "learner")
+        holder.kill()
+        holder.wait(timeout=10)
+        rundir.hold_writer_lock(tmp_path, "learner").close()  # a killed holder holds nothing
+    finally:
+        holder.kill()

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import msgpack
+import numpy as np
 import pytest
 import zenoh
 
@@ -98,7 +99,11 @@ def test_a_slow_eval_actor_scores_exactly_the_weights_of_each_eval_step(tmp_path
 
 def launch(runs: Path, run_id: str, port: int, steps: int) -> tuple[subprocess.CompletedProcess, dict]:
     """A cluster run via `services.cluster up`, recording each actor's first transition batch."""
-    argv = cluster_up_argv(runs, run_id, port, steps, seed=11, refresh=1)
+    # Updates wait for 256 transitions, more than one actor's share of the run (1.5 x 300 / 2),
+    # so each actor's first batch is acted by the initial weights however late it starts: with
+    # updates from 64 transitions, a late actor-1 could adopt newer weights before its first step.
+    argv = cluster_up_argv(runs, run_id, port, steps, seed=11, refresh=1) + [
+        "--set", "sac.learning_starts=256"]
     launcher = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     first: dict[str, bytes] = {}
 
@@ -122,6 +127,7 @@ def test_seeds_reproduce_initial_weights_and_first_transitions(tmp_path):
     assert set(first_a) == set(first_b) == {"actor-0", "actor-1"}
     for actor in first_a:
         arrays_a, arrays_b = first_a[actor]["arrays"], first_b[actor]["arrays"]
+        assert not np.frombuffer(arrays_a["policy_version"]["data"], "<i8").any(), actor
         for name in arrays_a:
             assert arrays_a[name]["data"] == arrays_b[name]["data"], (actor, name)
     # the two actors play different scenarios

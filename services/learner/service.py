@@ -29,6 +29,7 @@ import numpy as np
 from common import builder, checkpoint
 from common.acting import ActingPolicy
 from common.bus import AliveSet
+from common.config import ConfigError
 from common.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
 from common.gsac import to_tensors
 from common.intake import Intake, actor_names, check_versions
@@ -120,10 +121,15 @@ class LearnerService:
         self.lambda_step = 0  # env steps the ensemble had scored for its newest lambda
         self.lambda_lag = LagStats()
         self.pending: deque[tuple[str, dict[str, Any]]] = deque()  # received, not yet inserted
-        self.ctx = ServiceContext("learner", argv, __doc__ or "", self.counters, send_blueprint=True)
+        self.ctx = ServiceContext("learner", argv, __doc__ or "", self.counters, send_blueprint=True,
+                                  writes_run_files=True)
         ctx, cfg = self.ctx, self.ctx.cfg
         builder.seed_process(cfg.train.seed, cfg.train.torch_threads)
-        self.learner = builder.make_training_learner(cfg)
+        try:
+            self.learner = builder.make_training_learner(cfg)
+        except ConfigError:  # sac.update=compiled without a working compiler
+            ctx.close()
+            raise
         self.initial_weights = builder.learner_fingerprint(self.learner)
         self.policy = ActingPolicy(self.learner.policy_modules())
         self.replay = builder.make_replay(cfg)
