@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from common.config import RunConfig, preset
 
@@ -61,6 +62,16 @@ def cluster_up_argv(runs: Path, run_id: str, port: int, steps: int, seed: int,
     for item in small:
         argv += ["--set", item]
     return argv
+
+
+@pytest.fixture
+def one_thread():
+    """One torch thread, as the learner runs (train.torch_threads = 1); also much the fastest
+    here. Restores the thread count after the test."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture

@@ -25,13 +25,7 @@ MODULES = {"bagsac": ("critic", "critic_target", "control", "control_temp", "gui
            "sac": ("critic", "critic_target", "control", "control_temp")}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """As the learner runs (train.torch_threads = 1); also much the fastest here."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def state(learner, method):

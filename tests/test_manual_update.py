@@ -25,13 +25,7 @@ from tests.test_fast_update import MODULES
 UPDATES = 20
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """As the learner runs (train.torch_threads = 1)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def learner_state(learner, method):
