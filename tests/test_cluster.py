@@ -75,8 +75,15 @@ def cluster(tmp_path_factory):
                  for r in session.liveliness().get(keys.all_alive, timeout=1.0) if r.ok}
         return expected <= names
     wait_for(alive, 90, "all services' liveliness tokens")
-    # Started now, while the run is surely on: it needs a few seconds to import torch before it
-    # asks the running services for their config, and a short run can be over by then.
+
+    def statuses():
+        replies = [json.loads(r.ok.payload.to_bytes())
+                   for r in session.get(keys.all_status, timeout=2.0) if r.ok]
+        return {f"{b['service']}-{b['instance']}": b for b in replies}
+    wait_for(lambda: expected <= set(statuses()), 60, "every service's status")
+    # Started now, while the run is surely on and every service answers status queries: it
+    # needs a few seconds to import torch before it asks them for their config, and a short run
+    # can be over by then.
     conflicting = subprocess.Popen(
         [sys.executable, "-m", "services.learner", "--config", str(run_dir / "config.json"),
          "--instance", "9", "--connect", f"tcp/127.0.0.1:{PORT}", "--credentials",
@@ -105,10 +112,6 @@ def cluster(tmp_path_factory):
     for key, payload in forged.items():
         actor0.put(key, payload)
 
-    def statuses():
-        replies = [json.loads(r.ok.payload.to_bytes())
-                   for r in session.get(keys.all_status, timeout=2.0) if r.ok]
-        return {f"{b['service']}-{b['instance']}": b for b in replies}
     time.sleep(1.0)  # the bad payloads reach every service; train actors stop at the run's end
     status = statuses()
     outsider_refused = _try_open(run_dir, None) is None
