@@ -26,6 +26,7 @@ ENV_IDS = ("highway-v0", "highway-fast-v0")
 OCCLUSION_MODES = ("iid", "markov")
 GUIDANCE_MODES = ("none", "fixed", "linear", "adaptive", "threshold")
 UPDATE_MODES = ("autograd", "manual", "compiled")
+PLACEMENTS = ("adaptive", "shared", "learner-alone")  # cluster.placement
 ENSEMBLE_TARGETS = ("obs", "state")
 KINEMATIC_FEATURES = ("presence", "x", "y", "vx", "vy")
 FASTSIM_HIGHWAY_ENV = "1.12.1"  # the highway-env release common.fastsim mirrors bit for bit
@@ -149,9 +150,10 @@ class ClusterConfig:
     progress_every_s: float = 0.25
     actor_lead: int = 256  # env steps an actor may run ahead of what the learner consumed
     actor_niceness: int = 10  # os.nice() of train and eval actors: the learner comes first
-    # learner alone on CPU 0, every other service on the other CPUs. Off: on 2 cores it starves
-    # the actors whenever the env step costs more than the update (measured in `make bench`).
-    pin_learner: bool = False
+    # CPU affinity `make up` gives its processes (services/cluster/placement.py): "shared",
+    # "learner-alone" (the learner on a CPU of its own), or "adaptive": whichever of the two
+    # measures more env steps/s, probed again every minute
+    placement: str = "adaptive"
     # the learner waits rather than update with a lambda_t computed more than this many env
     # steps before its own count (ensemble-driven schedules only). At 64 the learner with the
     # compiled update waited on the ensemble 18% of the time (highway-fast-v0, 2 actors); at
@@ -337,7 +339,7 @@ def from_dict(values: dict[str, Any]) -> RunConfig:
 # Fields that may differ between the processes of one run: they change speed or paths, not
 # results (env.accelerated's trajectories are bit-identical to stock highway-env's).
 PROCESS_LOCAL_FIELDS = ("runs_dir", "train.progress_every", "train.torch_threads",
-                        "env.accelerated")
+                        "env.accelerated", "cluster.placement")
 
 
 def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -477,5 +479,7 @@ def validate(cfg: RunConfig) -> None:
     _positive(cl.lambda_timeout_s, "cluster.lambda_timeout_s")
     _require(cl.max_lambda_lag >= 0, "cluster.max_lambda_lag", f"must be >= 0, got {cl.max_lambda_lag!r}")
     _require(0 <= cl.actor_niceness <= 19, "cluster.actor_niceness", "must be in [0, 19]")
+    _require(cl.placement in PLACEMENTS, "cluster.placement",
+             f"must be one of {', '.join(PLACEMENTS)}, got {cl.placement!r}")
     _require(all(c.isalnum() or c in "-_." for c in cfg.run_id), "run_id",
              f"may hold only letters, digits, '-', '_' and '.', got {cfg.run_id!r}")

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import sys
 import time
@@ -88,14 +87,6 @@ def refuse_if_config_differs(session: Any, keys: Keys, cfg: RunConfig, me: str) 
             raise SystemExit(2)
 
 
-def place_on_cpus(service: str, pin_learner: bool) -> None:
-    """Give the learner, the critical path, a CPU of its own (Linux, two CPUs or more)."""
-    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    if not pin_learner or len(cpus) < 2:
-        return
-    os.sched_setaffinity(0, {cpus[0]} if service == "learner" else set(cpus[1:]))
-
-
 class ServiceContext:
     """Session, bus node, schemas, telemetry and metrics of one service process."""
 
@@ -109,7 +100,6 @@ class ServiceContext:
         self.args, self.cfg = parse_config(parser, argv)
         cfg = self.cfg
         torch.set_num_threads(cfg.train.torch_threads)
-        place_on_cpus(service, cfg.cluster.pin_learner)
         self.service, self.instance = service, self.args.instance
         self.name = f"{service}-{self.instance}"
         self.keys = Keys(cfg.run_id)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import socket
 import sys
+from time import monotonic
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,11 @@ APPLICATION_ID = "bagsac"
 TIMELINE = layout.TIMELINE
 PROBE_TIMEOUT_S = 1.0  # how long the --live check waits for the viewer's port
 LIVE_FLUSH_S = 2.0  # how long close() waits for a live viewer to take the rest
+# `scalar_rows` holds rows back until this many are queued or the oldest is this old: one send
+# per entity costs about as much for 64 rows as for 8 (the ensemble spent 11% of its CPU in
+# sends of one message's 8 rows)
+ROWS_PER_SEND = 64
+ROWS_MAX_AGE_S = 0.5
 
 
 def update_entities(metrics: Mapping[str, float]) -> dict[str, float]:
@@ -119,6 +125,8 @@ class Telemetry:
                               f"the run goes on and records to {self.path}")
         self.streams = [s for s in (self.rec, self.live) if s is not None]
         self.styled: set[str] = set()
+        self.queued_rows: list[tuple[int, Mapping[str, float]]] = []
+        self.queued_since = 0.0
         if cfg is not None:
             self.rec.send_blueprint(layout.blueprint(cfg, live=False))
             if self.live is not None:
@@ -155,16 +163,26 @@ class Telemetry:
                 self._style(entity)
                 self.log(entity, rr.Scalars(float(value)))
 
-    def scalar_rows(self, rows: list[tuple[int, dict[str, float]]]) -> None:
-        """`scalars` for many env steps at once: one columnar send per entity (a per-row
-        `scalars` call costs ~65 us per entity here, a batch of 8 rows about as much as one)."""
+    def scalar_rows(self, rows: list[tuple[int, Mapping[str, float]]]) -> None:
+        """`scalars` for many env steps, sent columnar (one send per entity) once ROWS_PER_SEND
+        rows are queued or the oldest is ROWS_MAX_AGE_S old; `close()` sends the rest."""
+        if not self.queued_rows:
+            self.queued_since = monotonic()
+        self.queued_rows += rows
+        if (len(self.queued_rows) >= ROWS_PER_SEND
+                or monotonic() - self.queued_since >= ROWS_MAX_AGE_S):
+            self.send_rows()
+
+    def send_rows(self) -> None:
+        """Send the queued rows now."""
         series: dict[str, tuple[list[int], list[float]]] = {}
-        for env_step, values in rows:
+        for env_step, values in self.queued_rows:
             for entity, value in values.items():
                 if value is not None and math.isfinite(value):
                     steps, points = series.setdefault(entity, ([], []))
                     steps.append(int(env_step))
                     points.append(float(value))
+        self.queued_rows = []
         for entity, (steps, points) in series.items():
             self._style(entity)
             self.send_columns(entity, [rr.TimeColumn(TIMELINE, sequence=steps)],
@@ -193,7 +211,12 @@ class Telemetry:
                 self.scalars(g.warmup_steps, {"guidance/warmup_end": value})
 
     def close(self) -> None:
-        """Flush and close every stream; a failure (a lost viewer) is a warning, not an error."""
+        """Send the queued rows, flush and close every stream; a failure (a lost viewer) is a
+        warning, not an error."""
+        try:
+            self.send_rows()
+        except Exception as exc:  # noqa: BLE001 - the run's results matter more
+            warn(self.process, f"sending the last rows failed ({exc})")
         for stream, timeout in ((self.live, LIVE_FLUSH_S), (self.rec, 30.0)):
             if stream is None:
                 continue

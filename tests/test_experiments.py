@@ -197,7 +197,7 @@ def test_a_run_is_complete_only_with_a_summary_and_the_same_config(tmp_path):
     assert not is_complete(spec, tmp_path)  # no summary yet: interrupted
     (run_dir / "summary.json").write_text("{}")
     assert is_complete(spec, tmp_path)
-    del saved["cluster"]["pin_learner"]  # made before the config had this field
+    del saved["cluster"]["placement"]  # made before the config had this field
     saved["cluster"]["retired_field"] = 1  # or after it lost one
     (run_dir / "config.json").write_text(json.dumps(saved))
     assert is_complete(spec, tmp_path)

@@ -86,7 +86,7 @@ def test_the_text_panel_and_the_static_series(cfg, tmp_path):
 
 
 def test_scalar_rows_records_what_per_row_scalars_would(tmp_path):
-    """The batched form (the ensemble's, one send per entity per message) against `scalars`
+    """The batched form (the ensemble's: one send per entity per batch of rows) against `scalars`
     row by row: the same steps and values read back, non-finite values skipped alike."""
     rows = [(10, {"guidance/lambda": 0.5, "disagreement/log10_u": -1.0}),
             (11, {"guidance/lambda": 0.4, "disagreement/log10_u": float("nan")}),
@@ -105,6 +105,27 @@ def test_scalar_rows_records_what_per_row_scalars_would(tmp_path):
         assert a[entity][0].tolist() == b[entity][0].tolist()
         assert a[entity][1].tolist() == b[entity][1].tolist()
     assert b["/disagreement/log10_u"][0].tolist() == [10, 12]
+
+
+def test_scalar_rows_are_held_back_a_bounded_while(tmp_path, monkeypatch):
+    """Rows wait for ROWS_PER_SEND rows or ROWS_MAX_AGE_S, never longer; close sends the rest."""
+    clock = [100.0]
+    monkeypatch.setattr(telemetry, "monotonic", lambda: clock[0])
+    tel = Telemetry(tmp_path, "ensemble-0", "held")
+    rows = [(i, {"guidance/lambda": 0.5}) for i in range(8)]
+    tel.scalar_rows(rows)
+    assert len(tel.queued_rows) == 8
+    for _ in range(telemetry.ROWS_PER_SEND // 8 - 1):
+        tel.scalar_rows(rows)
+    assert tel.queued_rows == []  # full: sent
+    tel.scalar_rows(rows)
+    clock[0] += telemetry.ROWS_MAX_AGE_S
+    tel.scalar_rows(rows)
+    assert tel.queued_rows == []  # the oldest was too old: sent
+    tel.scalar_rows([(99, {"guidance/lambda": 0.25})])
+    tel.close()
+    steps, values = read_rrd_scalars(tel.path)["/guidance/lambda"]
+    assert len(steps) == telemetry.ROWS_PER_SEND + 17 and steps[-1] == 99 and values[-1] == 0.25
 
 
 def test_a_live_stream_follows(cfg, tmp_path):

@@ -29,6 +29,7 @@ from common.config import ConfigError, RunConfig, from_dict
 from common.keys import Keys
 from common.procstat import CpuWindow
 from services.cluster import security
+from services.cluster.placement import Placer
 from services.cluster.security import BusSecurity
 from services.cluster.supervisor import Supervisor, wait_all
 
@@ -142,6 +143,7 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
         signal.signal(sig, _raise_interrupted)
     session, interrupted, lost = None, None, []
     cpu = CpuWindow(children.procs)
+    placer = None
     try:
         children.start("router", router_command(endpoint, bus))
         _write_pids(run_dir, children)
@@ -157,6 +159,9 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
         cpu.processes = children.procs
         monitor = Monitor(session, Keys(cfg.run_id), wire.Schemas(cfg, {}), cpu,
                           cfg.train.total_steps)
+        placer = Placer(cfg.cluster.placement, lambda: children.procs, lambda: monitor.progress,
+                        lambda text: print(text, flush=True))
+        placer.start()
         names = list(commands)
         start_t = time.monotonic()
         reported: set[str] = set()
@@ -179,10 +184,12 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, signal.SIG_IGN)  # let the children go down in order
+        if placer is not None:
+            placer.stop()
         stop_processes(session, cfg, children.procs, interrupted or "make up finished")
         if session is not None:
             session.close()
-    return _report(run_dir, cfg, children, cpu, interrupted)
+    return _report(run_dir, cfg, children, cpu, placer, interrupted)
 
 
 def _write_pids(run_dir: Path, children: Supervisor) -> None:
@@ -193,7 +200,7 @@ def _write_pids(run_dir: Path, children: Supervisor) -> None:
 
 
 def _report(run_dir: Path, cfg: RunConfig, children: Supervisor, cpu: CpuWindow,
-            interrupted: str | None) -> int:
+            placer: Placer | None, interrupted: str | None) -> int:
     """Complete summary.json (CPU shares, restarts; a failure when the learner left none) and
     print the outcome; the launcher's exit status: 0 only for a run that is done."""
     summary_path = run_dir / "summary.json"
@@ -206,6 +213,7 @@ def _report(run_dir: Path, cfg: RunConfig, children: Supervisor, cpu: CpuWindow,
                     f"and no summary (see {run_dir / 'logs' / 'learner-0.log'})")
         summary = {"run_id": cfg.run_id, "method": cfg.method, "status": "failed", "reason": why}
     summary["cpu"] = cpu.report()
+    summary["placement"] = placer.report() if placer else None
     summary["restarts"] = children.history
     summary_path.write_text(json.dumps(summary, indent=2) + "\n")
     if summary["status"] != "done":

@@ -1,0 +1,183 @@
+"""Where the launcher's processes run: CPU affinity chosen by measuring throughput (Linux).
+
+Two placements:
+- `shared`: every process may run on every CPU (the kernel places them);
+- `learner-alone`: the learner on the first CPU by itself, every other process on the rest.
+
+Neither is right everywhere. On 2 cores, highway-fast-v0's env step is cheap and the update is
+the critical path: the learner alone ran 204 env steps/s against 158 shared, because a shared
+learner waits runnable behind short-lived wake-ups on its core (15% of the time, read from
+/proc/<pid>/schedstat) while the other core idles. On highway-v0 the actors need more than
+one core, and the learner alone waited for data 26% of the time (no faster than shared).
+
+`cluster.placement=adaptive` (the default) therefore measures: once updates have begun it
+runs each placement for `window_s` in the order shared, learner-alone, learner-alone, shared
+(a linear drift in the machine's speed cancels out), keeps the one with more env steps per
+second, and probes again every `hold_s`. Every decision is kept for the run's summary.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from common.config import PLACEMENTS
+
+ADAPTIVE, SHARED, LEARNER_ALONE = PLACEMENTS
+LEARNER = "learner-0"
+PROBE_ORDER = (SHARED, LEARNER_ALONE, LEARNER_ALONE, SHARED)
+
+
+def cpu_sets(placement: str, names: list[str], cpus: list[int]) -> dict[str, set[int]]:
+    """name -> the CPUs it may use under `placement` (a fixed one: shared or learner-alone)."""
+    if placement == SHARED or len(cpus) < 2:
+        return {name: set(cpus) for name in names}
+    return {name: {cpus[0]} if name == LEARNER else set(cpus[1:]) for name in names}
+
+
+def set_affinity(pid: int, cpus: set[int]) -> bool:
+    """Put every thread of `pid` on `cpus` (threads it starts later inherit it); False when
+    the process is gone."""
+    try:
+        threads = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return False
+    for tid in threads:
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except OSError:  # the thread ended in between
+            pass
+    return True
+
+
+@dataclass
+class Window:
+    """One probe window: `placement` from `opens_at` on (after settling), counted from the
+    first reading at or after it."""
+
+    placement: str
+    opens_at: float
+    start: tuple[float, int] | None = None  # (time, env steps) of that first reading
+
+
+@dataclass
+class AdaptivePlacement:
+    """The decision logic of `adaptive`, fed with (time, env steps, updates) readings: what
+    placement to run now. Pure: the caller applies it."""
+
+    window_s: float = 4.0
+    settle_s: float = 1.0
+    hold_s: float = 60.0
+    current: str = SHARED
+    decisions: list[dict[str, Any]] = field(default_factory=list)
+    _probe: list[tuple[str, float]] = field(default_factory=list)  # (placement, rate) measured
+    _window: Window | None = None
+    _hold_until: float | None = None  # None: waiting for updates to begin
+
+    def tick(self, now: float, env_steps: int, updates: int) -> str:
+        """The placement to run from `now` on."""
+        if self._hold_until is None:  # waiting for updates to begin
+            if updates > 0:
+                self._hold_until = now
+            return self.current
+        w = self._window
+        if w is None:
+            if now >= self._hold_until:
+                self._open(now, env_steps, PROBE_ORDER[0])
+        elif w.start is None:
+            if now >= w.opens_at:
+                w.start = (now, env_steps)
+        elif now - w.start[0] >= self.window_s:
+            self._probe.append((w.placement, (env_steps - w.start[1]) / (now - w.start[0])))
+            if len(self._probe) < len(PROBE_ORDER):
+                self._open(now, env_steps, PROBE_ORDER[len(self._probe)])
+            else:
+                self._decide(now)
+        return self.current
+
+    def _open(self, now: float, env_steps: int, placement: str) -> None:
+        """Start a probe window; a change of placement first settles for `settle_s`."""
+        if placement == self.current:
+            self._window = Window(placement, now, (now, env_steps))
+        else:
+            self.current = placement
+            self._window = Window(placement, now + self.settle_s)
+
+    def _decide(self, now: float) -> None:
+        rates = {p: statistics.mean(r for q, r in self._probe if q == p)
+                 for p in (SHARED, LEARNER_ALONE)}
+        self.current = max(rates, key=rates.__getitem__)
+        self.decisions.append({"at_s": round(now, 1), "chose": self.current,
+                               "env_steps_per_s": {p: round(r, 1) for p, r in rates.items()}})
+        self._probe, self._window = [], None
+        self._hold_until = now + self.hold_s
+
+
+class Placer:
+    """Applies `cluster.placement` to the launcher's processes from a thread of its own:
+    fixed placements once per process, `adaptive` as AdaptivePlacement decides."""
+
+    def __init__(self, placement: str, processes: Callable[[], Mapping[str, Any]],
+                 progress: Callable[[], Mapping[str, Any]], say: Callable[[str], None],
+                 cpus: list[int] | None = None, period_s: float = 0.5,
+                 policy: AdaptivePlacement | None = None):
+        self.placement, self.processes, self.progress, self.say = placement, processes, progress, say
+        self.cpus = sorted(os.sched_getaffinity(0)) if cpus is None else cpus
+        self.period_s = period_s
+        self.policy = policy or AdaptivePlacement()
+        self.applied: dict[str, tuple[int, str]] = {}  # name -> (pid, placement) last applied
+        self.started = time.monotonic()
+        self.seconds: dict[str, float] = {SHARED: 0.0, LEARNER_ALONE: 0.0}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="placement", daemon=True)
+
+    def start(self) -> None:
+        if len(self.cpus) >= 2:
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+
+    def now_placement(self) -> str:
+        if self.placement != ADAPTIVE:
+            return self.placement
+        p = self.progress()
+        now = time.monotonic() - self.started
+        before = len(self.policy.decisions)
+        chosen = self.policy.tick(now, int(p.get("env_step", 0)), int(p.get("updates", 0)))
+        if len(self.policy.decisions) > before:
+            d = self.policy.decisions[-1]
+            rates = d["env_steps_per_s"]
+            self.say(f"placement: {d['chose']} ({rates[d['chose']]:.0f} env/s; shared "
+                     f"{rates[SHARED]:.0f}, learner-alone {rates[LEARNER_ALONE]:.0f})")
+        return chosen
+
+    def apply(self, placement: str) -> None:
+        """Put every process not yet under `placement` there."""
+        procs = dict(self.processes())
+        sets = cpu_sets(placement, list(procs), self.cpus)
+        for name, proc in procs.items():
+            if self.applied.get(name) != (proc.pid, placement) and set_affinity(proc.pid, sets[name]):
+                self.applied[name] = (proc.pid, placement)
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(self.period_s):
+            placement = self.now_placement()
+            self.apply(placement)
+            now = time.monotonic()
+            self.seconds[placement] = self.seconds.get(placement, 0.0) + now - last
+            last = now
+
+    def report(self) -> dict[str, Any]:
+        """For the summary: the setting, the seconds spent in each placement, the decisions."""
+        return {"setting": self.placement, "cpus": self.cpus,
+                "seconds": {p: round(s, 1) for p, s in self.seconds.items()},
+                "decisions": self.policy.decisions}
