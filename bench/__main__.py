@@ -118,7 +118,7 @@ def main() -> None:
                         help="comma-separated sections to run")
     parser.add_argument("--method", default="bagsac")
     parser.add_argument("--level", default="moderate")
-    parser.add_argument("--steps", type=int, default=3000, help="env steps of each throughput run")
+    parser.add_argument("--steps", type=int, default=5000, help="env steps of each throughput run")
     parser.add_argument("--sim-steps", type=int, default=600, help="env steps of each sim measurement")
     parser.add_argument("--port", type=int, default=7547)
     parser.add_argument("--update", default="compiled", choices=UPDATE_MODES,

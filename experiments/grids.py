@@ -7,7 +7,7 @@ and the main bagsac/moderate cell) share one run directory and one run.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from common.config import RunConfig, env_short, preset, set_field
@@ -24,6 +24,7 @@ OVERRIDE_TAGS = {
     "ensemble.num_members": "N", "pomdp.history_length": "K", "guidance.warmup_steps": "W",
     "guidance.lambda_max": "lmax", "pomdp.occlusion_mode": "occ", "pomdp.mean_burst_length": "L",
     "train.eval_every": "ev", "train.eval_episodes": "ep", "env.normalize": "norm",
+    "sac.update": "upd-",
 }
 
 
@@ -120,8 +121,13 @@ def _grids() -> dict[str, list[RunSpec]]:
 GRIDS = _grids()
 
 
-def grid(name: str) -> list[RunSpec]:
-    """A named grid, duplicates removed, in order."""
+def grid(name: str, update: str | None = None) -> list[RunSpec]:
+    """A named grid, duplicates removed, in order; `update`: every run with that sac.update
+    (a run id of its own where it is not the preset's: its rounding makes another trajectory)."""
     if name not in GRIDS:
         raise KeyError(f"unknown grid {name!r}; choose one of {', '.join(GRIDS)}")
-    return list(dict.fromkeys(GRIDS[name]))
+    specs = list(dict.fromkeys(GRIDS[name]))
+    if update is not None:
+        specs = [replace(s, overrides=s.overrides + _non_default(s.method, [("sac.update", update)]))
+                 for s in specs]
+    return specs

@@ -1,4 +1,5 @@
-"""`python -m experiments.sweep GRID [--jobs N] [--mode serial|cluster]`: run a named grid.
+"""`python -m experiments.sweep GRID [--jobs N] [--mode serial|cluster] [--update U]`: run a
+named grid.
 
 Runs already complete (status done in `summary.json`, beside a config equal to the spec's) are
 skipped, so an interrupted grid resumes where it stopped; an interrupted run continues from its
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from common import rundir
-from common.config import MISSING, config_differences, lookup
+from common.config import MISSING, UPDATE_MODES, config_differences, lookup
 from experiments.grids import GRIDS, RunSpec, grid
 
 CLUSTER_BASE_PORT = 7800
@@ -171,12 +172,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", type=Path, default=Path("runs"))
     parser.add_argument("--refresh", type=float, default=30.0, help="seconds between progress lines")
     parser.add_argument("--list", action="store_true", help="print the grid's run ids and exit")
+    parser.add_argument("--update", choices=UPDATE_MODES,
+                        help="sac.update of every run (default: the preset's, manual)")
     args = parser.parse_args(argv)
     # Ctrl-C or SIGTERM stops the running runs, also when started in the background (where
     # SIGINT is inherited ignored) or by a supervisor that sends SIGTERM
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
-    specs = grid(args.grid)
+    specs = grid(args.grid, args.update)
     if args.list:
         for spec in specs:
             mark = "done" if is_complete(spec, args.runs_dir) else "todo"

@@ -37,6 +37,17 @@ def test_grids_hold_the_paper_protocol():
     assert markov and all(dict(s.overrides)["pomdp.occlusion_mode"] == "markov" for s in markov)
 
 
+def test_a_grid_runs_with_the_update_asked_for():
+    """--update: every run's config has it, and a non-default update gets run ids of its own
+    (a manual-update result is never taken for a compiled one); the default changes nothing."""
+    default, compiled = grid("main"), grid("main", "compiled")
+    assert grid("main", "manual") == default
+    assert all(s.config("runs").sac.update == "compiled" for s in compiled)
+    assert {s.run_id for s in compiled}.isdisjoint(s.run_id for s in default)
+    assert compiled[0].run_id == default[0].run_id + "-upd-compiled"
+    assert "--set" in compiled[0].cli_args() and "sac.update=compiled" in compiled[0].cli_args()
+
+
 def write_run(root: Path, method: str, level: str, seed: int, returns, collisions=None,
               lambdas=None, steps=15_000, finished=True, overrides=(), train_seconds=None,
               log_every=None, status=None, us=None, calibration=(0.05, 0.5)) -> Path:

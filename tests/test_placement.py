@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 
 import pytest
 
@@ -15,60 +16,94 @@ from services.cluster.placement import (LEARNER_ALONE, SHARED, AdaptivePlacement
                                         cpu_sets, set_affinity)
 
 
-def drive(policy: AdaptivePlacement, rates: dict[str, float], until: float, dt: float = 0.5,
-          start: float = 0.0, steps: float = 0.0) -> tuple[list[str], float]:
-    """Feed `policy` readings every `dt` s of a run whose env steps grow at rates[placement]
-    (updates from the start); the placements it ran, and the env steps reached."""
-    ran, now, current = [], start, policy.current
+@dataclass
+class SimulatedRun:
+    """A run's counters under placements: the actors produce env steps at produce[p] (paused
+    while `lead` steps ahead of the learner), the learner updates at most learn[p] a second."""
+
+    produce: dict[str, float]
+    learn: dict[str, float]
+    lead: float = 256.0
+    env_steps: float = 0.0
+    updates: float = 0.0
+
+    def advance(self, placement: str, dt: float) -> None:
+        room = max(self.lead - (self.env_steps - self.updates), 0.0)
+        self.env_steps += min(self.produce[placement] * dt, room + self.learn[placement] * dt)
+        self.updates = min(self.updates + self.learn[placement] * dt, self.env_steps)
+
+
+def drive(policy: AdaptivePlacement, run: SimulatedRun, until: float, start: float = 0.0,
+          dt: float = 0.25) -> list[str]:
+    """Feed `policy` the run's readings every `dt` s from `start` to `until`; the placements
+    it ran, one per reading."""
+    ran, now = [], start
     while now < until:
-        current = policy.tick(now, int(steps), updates=1)
+        current = policy.tick(now, int(run.env_steps), int(run.updates))
         ran.append(current)
-        steps += rates[current] * dt
+        run.advance(current, dt)
         now += dt
-    return ran, steps
+    return ran
 
 
 def test_adaptive_keeps_the_faster_placement_and_probes_again():
-    policy = AdaptivePlacement(window_s=4.0, settle_s=1.0, hold_s=60.0)
-    ran, _ = drive(policy, {SHARED: 150.0, LEARNER_ALONE: 200.0}, until=30.0)
+    policy = AdaptivePlacement(warmup_s=2.0, window_s=4.0, settle_s=1.0, hold_s=60.0)
+    run = SimulatedRun(produce={SHARED: 300.0, LEARNER_ALONE: 300.0},
+                       learn={SHARED: 150.0, LEARNER_ALONE: 200.0})
+    ran = drive(policy, run, until=40.0)
     [decision] = policy.decisions
     assert decision["chose"] == LEARNER_ALONE
     assert decision["env_steps_per_s"][SHARED] == pytest.approx(150.0, rel=0.05)
     assert decision["env_steps_per_s"][LEARNER_ALONE] == pytest.approx(200.0, rel=0.05)
-    assert ran[-1] == LEARNER_ALONE and policy.current == LEARNER_ALONE
-    # the probe ran in PROBE_ORDER, each placement in one stretch per window
-    runs = [p for i, p in enumerate(ran) if i == 0 or ran[i - 1] != p]
-    assert runs == [SHARED, LEARNER_ALONE, SHARED, LEARNER_ALONE]
-    # the machine changes: the next probe, after hold_s, goes back to shared
-    drive(policy, {SHARED: 210.0, LEARNER_ALONE: 140.0}, until=120.0, start=30.0)
+    assert ran[-1] == LEARNER_ALONE
+    # the probe ran shared, learner-alone twice, shared, each in one stretch
+    stretches = [p for i, p in enumerate(ran) if i == 0 or ran[i - 1] != p]
+    assert stretches == [SHARED, LEARNER_ALONE, SHARED, LEARNER_ALONE]
+    # the machine changes: the next probe, hold_s later, goes back to shared
+    run.produce, run.learn = {SHARED: 210.0, LEARNER_ALONE: 140.0}, {SHARED: 300.0, LEARNER_ALONE: 300.0}
+    drive(policy, run, until=130.0, start=40.0)
     assert [d["chose"] for d in policy.decisions] == [LEARNER_ALONE, SHARED]
     assert policy.decisions[1]["at_s"] - policy.decisions[0]["at_s"] >= 60.0
 
 
+def test_a_growing_actor_lead_is_not_taken_for_speed():
+    """Shared: the learner is the bottleneck (150/s) while the actors could go 250/s, so their
+    lead over it grows in the first window; learner-alone sustains 180/s. Counted in env steps
+    alone, the first window would read ~235/s and choose shared."""
+    policy = AdaptivePlacement(warmup_s=0.0, window_s=3.0, settle_s=0.5)
+    run = SimulatedRun(produce={SHARED: 250.0, LEARNER_ALONE: 180.0},
+                       learn={SHARED: 150.0, LEARNER_ALONE: 400.0})
+    drive(policy, run, until=20.0)
+    [decision] = policy.decisions
+    assert decision["chose"] == LEARNER_ALONE
+    assert decision["env_steps_per_s"][SHARED] == pytest.approx(150.0, rel=0.05)
+
+
 def test_adaptive_waits_for_updates_and_leaves_settling_time_out():
-    policy = AdaptivePlacement(window_s=4.0, settle_s=1.0)
+    policy = AdaptivePlacement(warmup_s=3.0, window_s=4.0, settle_s=1.0)
     for t in range(10):  # no updates yet: nothing is probed
         assert policy.tick(float(t), env_steps=100 * t, updates=0) == SHARED
+    assert policy.tick(10.0, 1000, 1) == SHARED and policy._window is None
+    assert policy.tick(12.0, 1200, 200) == SHARED and policy._window is None  # warming up
     # learner-alone's first second (settling) is a stall: it must not count against it
-    steps, now, rates = 0, 10.0, {SHARED: 100.0, LEARNER_ALONE: 100.0}
+    steps, now = 1300.0, 13.0
     since_change, last = 0.0, None
     while not policy.decisions:
-        current = policy.tick(now, int(steps), updates=1)
+        current = policy.tick(now, int(steps), int(steps) - 1000)
         since_change = 0.0 if current != last else since_change + 0.25
         last = current
-        steps += 0.0 if current == LEARNER_ALONE and since_change < 1.0 else rates[current] * 0.25
+        steps += 0.0 if current == LEARNER_ALONE and since_change < 1.0 else 100.0 * 0.25
         now += 0.25
-    rates_seen = policy.decisions[0]["env_steps_per_s"]
-    assert rates_seen[LEARNER_ALONE] == pytest.approx(100.0, rel=0.1)
+    assert policy.decisions[0]["env_steps_per_s"][LEARNER_ALONE] == pytest.approx(100.0, rel=0.1)
 
 
 def test_probe_order_cancels_a_linear_drift():
     """Both placements equally fast while the machine slows down steadily: ABBA measures them
     (almost) alike, where AB would favour the first."""
-    policy = AdaptivePlacement(window_s=4.0, settle_s=0.0)
+    policy = AdaptivePlacement(warmup_s=0.0, window_s=4.0, settle_s=0.0)
     now, steps = 0.0, 0.0
     while not policy.decisions:
-        policy.tick(now, int(steps), updates=1)
+        policy.tick(now, int(steps), updates=int(steps))
         steps += (300.0 - 5.0 * now) * 0.1
         now += 0.1
     r = policy.decisions[0]["env_steps_per_s"]

@@ -29,7 +29,7 @@ from common.config import ConfigError, RunConfig, from_dict
 from common.keys import Keys
 from common.procstat import CpuWindow
 from services.cluster import security
-from services.cluster.placement import Placer
+from services.cluster.placement import AdaptivePlacement, Placer
 from services.cluster.security import BusSecurity
 from services.cluster.supervisor import Supervisor, wait_all
 
@@ -160,7 +160,8 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
         monitor = Monitor(session, Keys(cfg.run_id), wire.Schemas(cfg, {}), cpu,
                           cfg.train.total_steps)
         placer = Placer(cfg.cluster.placement, lambda: children.procs, lambda: monitor.progress,
-                        lambda text: print(text, flush=True))
+                        lambda text: print(text, flush=True),
+                        policy=AdaptivePlacement(cfg.train.updates_per_step))
         placer.start()
         names = list(commands)
         start_t = time.monotonic()

@@ -10,10 +10,16 @@ learner waits runnable behind short-lived wake-ups on its core (15% of the time,
 /proc/<pid>/schedstat) while the other core idles. On highway-v0 the actors need more than
 one core, and the learner alone waited for data 26% of the time (no faster than shared).
 
-`cluster.placement=adaptive` (the default) therefore measures: once updates have begun it
-runs each placement for `window_s` in the order shared, learner-alone, learner-alone, shared
-(a linear drift in the machine's speed cancels out), keeps the one with more env steps per
-second, and probes again every `hold_s`. Every decision is kept for the run's summary.
+`cluster.placement=adaptive` (the default) therefore measures: `warmup_s` after updates have
+begun it runs each placement for `window_s` in the order shared, learner-alone, learner-alone,
+shared (a linear drift in the machine's speed cancels out), keeps the faster, and probes again
+every `hold_s`. Every decision is kept for the run's summary.
+
+A window's speed is the lesser of its env steps/s and its updates/s over `updates_per_step`:
+actors may run up to `cluster.actor_lead` steps ahead of the learner, so while that lead
+grows the env steps overstate what the run sustains, and while the learner works it off its
+updates do. The first probe of a 2-actor highway-v0 run, counted in env steps alone, once
+read 185 env steps/s shared for a run that held 132.
 """
 
 from __future__ import annotations
@@ -62,7 +68,7 @@ class Window:
 
     placement: str
     opens_at: float
-    start: tuple[float, int] | None = None  # (time, env steps) of that first reading
+    start: tuple[float, int, int] | None = None  # (time, env steps, updates) of that reading
 
 
 @dataclass
@@ -70,8 +76,10 @@ class AdaptivePlacement:
     """The decision logic of `adaptive`, fed with (time, env steps, updates) readings: what
     placement to run now. Pure: the caller applies it."""
 
-    window_s: float = 4.0
-    settle_s: float = 1.0
+    updates_per_step: float = 1.0
+    warmup_s: float = 5.0
+    window_s: float = 3.0
+    settle_s: float = 0.5
     hold_s: float = 60.0
     current: str = SHARED
     decisions: list[dict[str, Any]] = field(default_factory=list)
@@ -81,32 +89,38 @@ class AdaptivePlacement:
 
     def tick(self, now: float, env_steps: int, updates: int) -> str:
         """The placement to run from `now` on."""
+        reading = (now, env_steps, updates)
         if self._hold_until is None:  # waiting for updates to begin
             if updates > 0:
-                self._hold_until = now
+                self._hold_until = now + self.warmup_s
             return self.current
         w = self._window
         if w is None:
             if now >= self._hold_until:
-                self._open(now, env_steps, PROBE_ORDER[0])
+                self._open(reading, PROBE_ORDER[0])
         elif w.start is None:
             if now >= w.opens_at:
-                w.start = (now, env_steps)
+                w.start = reading
         elif now - w.start[0] >= self.window_s:
-            self._probe.append((w.placement, (env_steps - w.start[1]) / (now - w.start[0])))
+            self._probe.append((w.placement, self.speed(w.start, reading)))
             if len(self._probe) < len(PROBE_ORDER):
-                self._open(now, env_steps, PROBE_ORDER[len(self._probe)])
+                self._open(reading, PROBE_ORDER[len(self._probe)])
             else:
                 self._decide(now)
         return self.current
 
-    def _open(self, now: float, env_steps: int, placement: str) -> None:
+    def speed(self, start: tuple[float, int, int], end: tuple[float, int, int]) -> float:
+        """Env steps/s the run sustained between two readings (see the module docstring)."""
+        seconds = end[0] - start[0]
+        return min(end[1] - start[1], (end[2] - start[2]) / self.updates_per_step) / seconds
+
+    def _open(self, reading: tuple[float, int, int], placement: str) -> None:
         """Start a probe window; a change of placement first settles for `settle_s`."""
         if placement == self.current:
-            self._window = Window(placement, now, (now, env_steps))
+            self._window = Window(placement, reading[0], reading)
         else:
             self.current = placement
-            self._window = Window(placement, now + self.settle_s)
+            self._window = Window(placement, reading[0] + self.settle_s)
 
     def _decide(self, now: float) -> None:
         rates = {p: statistics.mean(r for q, r in self._probe if q == p)
