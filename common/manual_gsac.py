@@ -31,7 +31,7 @@ from torch import nn
 
 from common import losses
 from common.config import ConfigError, RunConfig
-from common.gsac import METRICS, Batch, GSACLearner, UpdateMetrics, transition_columns
+from common.gsac import METRICS, Batch, FusedAdam, GSACLearner, UpdateMetrics, transition_columns
 from common.networks import LOG_STD_MAX, LOG_STD_MIN, SquashedGaussianActor, TwinCritic
 
 Layers = list[nn.Linear]
@@ -72,6 +72,20 @@ def mlp_backward(layers: Layers, inputs: list[torch.Tensor], dy: torch.Tensor,
             dy = torch.ops.aten.threshold_backward(dy.mm(weight), inputs[i], 0.0)
     dx = dy.mm(weight[:, input_columns]) if input_columns is not None else None
     return grads, dx
+
+
+def adam_in_torch_ops(optimizer: FusedAdam, grads: list[torch.Tensor]) -> None:
+    """The step torch._fused_adam_ makes (torch.optim.Adam, no weight decay), on the same
+    state, written in torch ops: m <- lerp(m, g, 1 - b1), v <- b2 v + (1 - b2) g^2,
+    p <- p - lr / (1 - b1^t) m / (sqrt(v) / sqrt(1 - b2^t) + eps). Equal to float32 rounding."""
+    b1, b2 = optimizer.betas
+    optimizer.step_count.add_(1)
+    step_size = optimizer.lr / (1 - b1 ** optimizer.step_count)
+    bias_correction2_sqrt = (1 - b2 ** optimizer.step_count).sqrt()
+    for p, g, m, v in zip(optimizer.params, grads, optimizer.exp_avgs, optimizer.exp_avg_sqs):
+        m.lerp_(g, 1 - b1)
+        v.mul_(b2).addcmul_(g, g, value=1 - b2)
+        p.sub_(step_size * m / (v.sqrt() / bias_correction2_sqrt + optimizer.eps))
 
 
 class Sample:
@@ -137,17 +151,17 @@ class CriticPass:
 class ManualGradientGSACLearner(GSACLearner):
     """GSACLearner whose `update` computes every gradient by hand (see the module docstring).
 
-    `compiled`: the three gradient functions go through torch.compile (Inductor fuses their
-    elementwise tails; the matmuls stay MKL's); the Adam steps and the noise stay eager.
+    `compiled`: the whole update but its noise draws is one torch.compile graph (Inductor
+    fuses the elementwise tails and the Adam and Polyak steps; the matmuls stay MKL's). One
+    graph instead of three graphs and eager Adam steps: 3.57 against 3.84 ms per update here.
     """
 
     def __init__(self, cfg: RunConfig, compiled: bool = False):
         super().__init__(cfg)
         self.compiled = compiled
         if compiled:
-            for name in ("_critic_grads", "_actor_grads", "_distill_grads"):
-                setattr(self, name, torch.compile(getattr(self, name), fullgraph=True,
-                                                  dynamic=False, options=COMPILE_OPTIONS))
+            self._steps = torch.compile(self._steps, fullgraph=True, dynamic=False,
+                                        options=COMPILE_OPTIONS)
 
     def compile_now(self) -> None:
         """Compile the gradient functions (a no-op unless `compiled`) with one update of a
@@ -170,20 +184,36 @@ class ManualGradientGSACLearner(GSACLearner):
         """One gradient step on every network, in the order of paper Algorithm 1, then the
         Polyak target update."""
         n, a_dim = batch["reward"].shape[0], self.control.action_dim
-        grads, metrics = self._critic_grads(batch, torch.randn(n, a_dim))
-        self.optimizers["critic"].step(grads)
-        noises = [torch.randn(n, a_dim) for _ in range(1 + self.guided)]
-        grads, actor_metrics, distill_forward = self._actor_grads(batch, torch.tensor(lam), noises)
-        self.optimizers["actors"].step(grads)
+        # the autograd update's draws, in its order: pi_g (or pi_c) on s', then the actors
+        noises = [torch.randn(n, a_dim) for _ in range(2 + self.guided)]
+        metrics = self._steps(batch, torch.tensor(lam), noises)
+        self.updates += 1
+        return UpdateMetrics({k: metrics[k] for k in METRICS if k in metrics})
+
+    def _steps(self, batch: Batch, lam: torch.Tensor, noises: list[torch.Tensor]
+               ) -> dict[str, torch.Tensor]:
+        """The critic, actor and distillation steps and the target update; their metrics."""
+        grads, metrics = self._critic_grads(batch, noises[0])
+        self._adam("critic", grads)
+        grads, actor_metrics, distill_forward = self._actor_grads(batch, lam, noises[1:])
+        self._adam("actors", grads)
         metrics.update(actor_metrics)
         metrics["alpha_control"] = self.control_temp.alpha
         if self.guided:
             metrics["alpha_guiding"] = self.guiding_temp.alpha
             grads, metrics["distill_loss"] = self._distill_grads(batch, *distill_forward)
-            self.optimizers["distill"].step(grads)
+            self._adam("distill", grads)
         losses.polyak_update(self.critic_target, self.critic, self.cfg.sac.tau)
-        self.updates += 1
-        return UpdateMetrics({k: metrics[k] for k in METRICS if k in metrics})
+        return metrics
+
+    def _adam(self, group: str, grads: list[torch.Tensor]) -> None:
+        """One Adam step of an optimiser group: the fused kernel, or, compiled (the kernel does
+        not trace), the same step in torch ops that Inductor fuses into the graph."""
+        optimizer = self.optimizers[group]
+        if self.compiled:
+            adam_in_torch_ops(optimizer, grads)
+        else:
+            optimizer.step(grads)
 
     def _critic_grads(self, batch: Batch, noise: torch.Tensor
                       ) -> tuple[list[torch.Tensor], dict[str, torch.Tensor]]:

@@ -16,9 +16,9 @@ import torch
 from bench.update import fixed_batch
 from common.builder import make_learner
 from common.config import ConfigError, preset
-from common.gsac import GSACLearner
-from common.manual_gsac import (CriticPass, ManualGradientGSACLearner, Sample, linears,
-                                mlp_backward, mlp_forward)
+from common.gsac import FusedAdam, GSACLearner
+from common.manual_gsac import (CriticPass, ManualGradientGSACLearner, Sample,
+                                adam_in_torch_ops, linears, mlp_backward, mlp_forward)
 from common.networks import SquashedGaussianActor
 from tests.test_fast_update import MODULES
 
@@ -73,12 +73,39 @@ def test_manual_gradients_follow_autograd(method):
     run_side_by_side(method, ManualGradientGSACLearner, UPDATES)
 
 
+def compiled_as_services_make_it(cfg):
+    """A compiled learner whose graph was first compiled on a throwaway one (compile_now)."""
+    learner = ManualGradientGSACLearner(cfg, compiled=True)
+    learner.compile_now()
+    return learner
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["bagsac", "sac"])
 def test_compiled_update_follows_autograd(method):
-    """Inductor fuses the elementwise tails, so its rounding differs again; a first compile
-    takes ~20 s, a later one (inductor's on-disk cache) ~4 s."""
-    run_side_by_side(method, lambda cfg: ManualGradientGSACLearner(cfg, compiled=True), 5)
+    """Inductor fuses the elementwise tails and the Adam steps, so its rounding differs again.
+    Adam divides by sqrt(v): on an element whose gradient is ~1e-10 one way and 0 the other
+    (a ReLU at its kink) a rounding becomes a step of up to lr. So parameters are held to
+    1e-3 (~3 steps of lr 3e-4; sac's worst over 5 updates was 1.1e-4, bagsac's 1.4e-6),
+    every metric to 1e-5 relative. A first compile takes ~30 s, a later one (Inductor's
+    on-disk cache) a few."""
+    run_side_by_side(method, compiled_as_services_make_it, 5, atol=1e-3)
+
+
+def test_adam_in_torch_ops_is_the_fused_kernels_step():
+    """The compiled update's Adam against torch._fused_adam_, eagerly, over 30 steps with
+    gradients from 1 down to 1e-8: within a few float32 ulps of the parameters' size."""
+    torch.manual_seed(0)
+    params = [torch.randn(128, 75), torch.randn(128), torch.randn(())]
+    fused, ops = (FusedAdam([p.clone() for p in params], 3e-4) for _ in range(2))
+    for k in range(30):
+        grads = [torch.randn_like(p) * 10.0 ** -(k % 9) for p in params]
+        fused.step([g.clone() for g in grads])
+        adam_in_torch_ops(ops, [g.clone() for g in grads])
+    for state in ("params", "exp_avgs", "exp_avg_sqs"):
+        for a, b in zip(getattr(fused, state), getattr(ops, state)):
+            torch.testing.assert_close(b, a, rtol=1e-6, atol=1e-6)
+    assert torch.equal(fused.step_count, ops.step_count)
 
 
 def test_mlp_backward_matches_autograd_on_inputs_and_parameters():

@@ -276,7 +276,7 @@ class LearnerService:
         if self.lambda_from_ensemble:
             values["lambda_lag"] = entities["throughput/lambda_lag"] = self.env_steps - self.lambda_step
         self.metrics.write("step", step, **values)
-        self.ctx.telemetry.scalars(step, entities)
+        self.ctx.telemetry.scalar_rows([(step, entities)])
 
     def _publish_snapshot(self) -> bool:
         """At an evaluation step with its updates done, send those weights to the eval actor."""

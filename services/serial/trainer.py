@@ -196,7 +196,7 @@ class SerialTrainer:
             scalars.update(update_entities(losses))
             if "ensemble_loss" in values:
                 scalars["loss/ensemble_loss"] = values["ensemble_loss"]
-        self.telemetry.scalars(t, scalars)
+        self.telemetry.scalar_rows([(t, scalars)])
 
     def _progress(self, step: int, seconds: float, lam: float, u: float | None) -> None:
         episode, last_eval = self.last_episode, self.last_eval
