@@ -219,4 +219,24 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
            ("common/networks.py", """dy = torch.ops.aten.threshold_backward(
                     torch.bmm(dy, self.weights[i].transpose(1, 2)), inputs[i], 0.0)""",
             "dy = torch.bmm(dy, self.weights[i].transpose(1, 2))")),
+    mutant("adam-ops-no-bias-correction", "the compiled path's Adam skips 1 - b1^t",
+           MANUAL_TESTS,
+           (MANUAL, "step_size = optimizer.lr / (1 - b1 ** optimizer.step_count)",
+            "step_size = optimizer.lr + 0 * optimizer.step_count")),
+    # The launcher's adaptive placement and the telemetry's queued rows.
+    mutant("placement-counts-env-steps-only", "a probe window counts env steps, not the lesser "
+           "of env steps and updates", ("tests/test_placement.py",),
+           ("services/cluster/placement.py",
+            "return min(end[1] - start[1], (end[2] - start[2]) / self.updates_per_step) / seconds",
+            "return (end[1] - start[1]) / seconds")),
+    mutant("placement-no-warmup", "the first probe starts as updates begin", ("tests/test_placement.py",),
+           ("services/cluster/placement.py", "self._hold_until = now + self.warmup_s",
+            "self._hold_until = now")),
+    mutant("telemetry-close-drops-queued-rows", "close() leaves the queued rows unsent",
+           ("tests/test_telemetry.py",),
+           ("common/telemetry.py", """        try:
+            self.send_rows()
+        except""", """        try:
+            pass
+        except""")),
 ]
