@@ -141,7 +141,9 @@ class Placer:
                  cpus: list[int] | None = None, period_s: float = 0.5,
                  policy: AdaptivePlacement | None = None):
         self.placement, self.processes, self.progress, self.say = placement, processes, progress, say
-        self.cpus = sorted(os.sched_getaffinity(0)) if cpus is None else cpus
+        if cpus is None:  # no affinity calls (not Linux): nothing to place
+            cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_setaffinity") else []
+        self.cpus = cpus
         self.period_s = period_s
         self.policy = policy or AdaptivePlacement()
         self.applied: dict[str, tuple[int, str]] = {}  # name -> (pid, placement) last applied
@@ -151,6 +153,7 @@ class Placer:
         self._thread = threading.Thread(target=self._run, name="placement", daemon=True)
 
     def start(self) -> None:
+        """Start placing from a thread of its own (nothing to place on fewer than 2 CPUs)."""
         if len(self.cpus) >= 2:
             self._thread.start()
 
@@ -160,6 +163,8 @@ class Placer:
             self._thread.join()
 
     def now_placement(self) -> str:
+        """The placement to run now: the fixed one, or the adaptive policy's (saying each of
+        its decisions)."""
         if self.placement != ADAPTIVE:
             return self.placement
         p = self.progress()
