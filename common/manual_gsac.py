@@ -164,7 +164,7 @@ class ManualGradientGSACLearner(GSACLearner):
                                         options=COMPILE_OPTIONS)
 
     def compile_now(self) -> None:
-        """Compile the gradient functions (a no-op unless `compiled`) with one update of a
+        """Compile the update's graph (a no-op unless `compiled`) with one update of a
         throwaway learner on a zero batch, the process's random state left as it was: the first
         real update then finds them compiled (Inductor's code does not depend on the weights)."""
         if not self.compiled:
@@ -184,7 +184,7 @@ class ManualGradientGSACLearner(GSACLearner):
         """One gradient step on every network, in the order of paper Algorithm 1, then the
         Polyak target update."""
         n, a_dim = batch["reward"].shape[0], self.control.action_dim
-        # the autograd update's draws, in its order: pi_g (or pi_c) on s', then the actors
+        # the autograd update's draws, in its order: the TD target's actor, then the actors'
         noises = [torch.randn(n, a_dim) for _ in range(2 + self.guided)]
         metrics = self._steps(batch, torch.tensor(lam), noises)
         self.updates += 1
