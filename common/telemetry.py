@@ -16,9 +16,9 @@ from __future__ import annotations
 import math
 import socket
 import sys
-from time import monotonic
 from collections.abc import Mapping
 from pathlib import Path
+from time import monotonic
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -165,7 +165,8 @@ class Telemetry:
 
     def scalar_rows(self, rows: list[tuple[int, Mapping[str, float]]]) -> None:
         """`scalars` for many env steps, sent columnar (one send per entity) once ROWS_PER_SEND
-        rows are queued or the oldest is ROWS_MAX_AGE_S old; `close()` sends the rest."""
+        rows are queued or, at a call, the oldest is ROWS_MAX_AGE_S old; `close()` sends the
+        rest (rows queued before a pause wait for the next call)."""
         if not self.queued_rows:
             self.queued_since = monotonic()
         self.queued_rows += rows

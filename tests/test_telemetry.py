@@ -108,7 +108,7 @@ def test_scalar_rows_records_what_per_row_scalars_would(tmp_path):
 
 
 def test_scalar_rows_are_held_back_a_bounded_while(tmp_path, monkeypatch):
-    """Rows wait for ROWS_PER_SEND rows or ROWS_MAX_AGE_S, never longer; close sends the rest."""
+    """Rows wait for ROWS_PER_SEND rows or, at the next call, ROWS_MAX_AGE_S; close sends the rest."""
     clock = [100.0]
     monkeypatch.setattr(telemetry, "monotonic", lambda: clock[0])
     tel = Telemetry(tmp_path, "ensemble-0", "held")
