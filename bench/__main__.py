@@ -3,6 +3,8 @@
 1. `sim`: env steps/s of stock vs accelerated highway-env (bench/sim.py);
 2. `update`: the isolated GSAC update rate of every update path, beside its compute bound
    (bench/update.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
+   `replay`: a minibatch out of a full 50K replay, whole-row store against column arrays
+   (bench/replay.py);
 3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation
    and the limit they set on this machine's cores; then training throughput of the serial
    trainer (before and after the clusters; the ratios are to their mean) and of the cluster
@@ -23,7 +25,7 @@ import platform
 import shutil
 import time
 
-from bench import checkpoint, costs, sim, throughput, update
+from bench import checkpoint, costs, replay, sim, throughput, update
 from bench.throughput import OUT, Setting
 from common.config import UPDATE_MODES
 from common.procstat import usable_cpus
@@ -66,6 +68,14 @@ def bench_checkpoint(args: argparse.Namespace) -> dict:
     result = checkpoint.measure()
     print(f"  checkpoint of a {result['rows']}-row replay: {result['megabytes']:.0f} MB written in "
           f"{result['write_s']:.2f} s, read in {result['read_s']:.2f} s", flush=True)
+    return result
+
+
+def bench_replay(args: argparse.Namespace) -> dict:
+    result = replay.measure()
+    print(f"  replay: a {result['batch']}-row minibatch of a {result['rows']}-row replay, caches "
+          f"cold, in {result['row_store_us']:.0f} us (column arrays {result['column_arrays_us']:.0f}"
+          f" us, x{result['speedup']:.2f})", flush=True)
     return result
 
 
@@ -114,7 +124,7 @@ def bench_throughput(args: argparse.Namespace) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", default="sim,update,checkpoint,throughput",
+    parser.add_argument("--only", default="sim,update,checkpoint,replay,throughput",
                         help="comma-separated sections to run")
     parser.add_argument("--method", default="bagsac")
     parser.add_argument("--level", default="moderate")
@@ -127,7 +137,7 @@ def main() -> None:
     OUT.mkdir(exist_ok=True)
     shutil.rmtree(OUT / "runs", ignore_errors=True)  # every bench run starts its runs afresh
     sections = {"sim": bench_sim, "update": bench_update, "checkpoint": bench_checkpoint,
-                "throughput": bench_throughput}
+                "replay": bench_replay, "throughput": bench_throughput}
     chosen = [s.strip() for s in args.only.split(",")]
     unknown = set(chosen) - set(sections)
     if unknown:

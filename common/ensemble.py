@@ -74,9 +74,9 @@ class DisagreementEnsemble:
         MSE is written out (BatchedEnsemble.backward), as autograd would find it."""
         if self.replay.size == 0:
             return None
-        idx = self.replay.sample_index((self.model.members, self.cfg.ensemble.batch_size))
-        x = torch.from_numpy(self.replay.data["input"][idx])
-        y = torch.from_numpy(self.replay.data["target"][idx])
+        batch = self.replay.rows_at(
+            self.replay.sample_index((self.model.members, self.cfg.ensemble.batch_size)))
+        x, y = torch.from_numpy(batch["input"]), torch.from_numpy(batch["target"])
         with torch.no_grad():
             prediction, inputs = self.model.forward_with_inputs(x)
             loss = losses.ensemble_loss(prediction, y)

@@ -6,12 +6,26 @@ import numpy as np
 
 
 class ReplayBuffer:
-    """Ring buffer; `columns` maps a name to its per-row shape (all float32)."""
+    """Ring buffer; `columns` maps a name to its per-row shape (all float32).
+
+    The columns share one (capacity, width) array, a row's columns side by side: a sampled
+    row is then one run of memory instead of one scattered piece per column. With the caches
+    cold, as an update leaves them, a 256-row minibatch of a full bagsac replay came out 1.35x
+    faster than from one array per column (185 against 250 us, bench/replay.py).
+    """
 
     def __init__(self, capacity: int, columns: dict[str, tuple[int, ...]], seed: int):
         self.capacity = capacity
-        self.data = {name: np.zeros((capacity, *shape), dtype=np.float32)
-                     for name, shape in columns.items()}
+        self.spans: dict[str, tuple[slice, tuple[int, ...]]] = {}  # name -> (its fields, shape)
+        width = 0
+        for name, shape in columns.items():
+            size = int(np.prod(shape, dtype=np.int64))
+            self.spans[name] = (slice(width, width + size), shape)
+            width += size
+        self.rows = np.zeros((capacity, width), dtype=np.float32)
+        # each column as a view of the rows, shaped (capacity, *shape)
+        self.data = {name: self.rows[:, fields].reshape(capacity, *shape)
+                     for name, (fields, shape) in self.spans.items()}
         self.rng = np.random.default_rng(seed)
         self.size = 0
         self.cursor = 0
@@ -34,12 +48,17 @@ class ReplayBuffer:
 
     def sample(self, batch_size: int) -> dict[str, np.ndarray]:
         """Uniform sample with replacement."""
-        idx = self.rng.integers(0, self.size, size=batch_size)
-        return {name: column[idx] for name, column in self.data.items()}
+        return self.rows_at(self.rng.integers(0, self.size, size=batch_size))
 
     def sample_index(self, shape: tuple[int, ...]) -> np.ndarray:
         """Uniform row indices of any shape (e.g. one minibatch per ensemble member)."""
         return self.rng.integers(0, self.size, size=shape)
+
+    def rows_at(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """The rows at `idx` (any shape), as contiguous columns shaped (*idx.shape, *shape)."""
+        picked = self.rows[idx]  # one gather of whole rows
+        return {name: np.ascontiguousarray(picked[..., fields]).reshape(*idx.shape, *shape)
+                for name, (fields, shape) in self.spans.items()}
 
     def state_dict(self) -> dict:
         """The filled rows, the cursor and the sampler's generator state."""

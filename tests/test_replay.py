@@ -38,3 +38,20 @@ def test_sampling_draws_only_filled_rows_though_unfilled_ones_hold_a_valid_rewar
     assert set(buf.sample(500)["id"].tolist()) == {1.0, 2.0, 3.0}
     idx = buf.sample_index((5, 100))
     assert idx.min() == 0 and idx.max() == 2
+
+
+def test_a_sampled_row_keeps_its_columns_together_and_each_comes_out_contiguous():
+    buf = ReplayBuffer(50, {"x": (2,), "r": (), "grid": (2, 3)}, seed=0)
+    ids = np.arange(40, dtype=np.float32)
+    buf.add_batch({"x": np.stack([ids, -ids], 1), "r": ids * 10,
+                   "grid": ids[:, None, None] + np.arange(6).reshape(1, 2, 3) / 10})
+    batch = buf.sample(300)
+    assert np.array_equal(batch["x"][:, 0], batch["r"] / 10)
+    assert np.array_equal(batch["x"][:, 1], -batch["x"][:, 0])
+    assert np.allclose(batch["grid"] - batch["x"][:, :1, None], np.arange(6).reshape(2, 3) / 10, atol=1e-4)
+    assert all(column.flags.c_contiguous for column in batch.values())
+    idx = buf.sample_index((4, 7))
+    members = buf.rows_at(idx)
+    assert members["grid"].shape == (4, 7, 2, 3) and members["r"].shape == (4, 7)
+    for name, column in buf.data.items():
+        assert np.array_equal(members[name], column[idx])
