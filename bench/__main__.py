@@ -8,8 +8,9 @@
 3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation
    and the limit they set on this machine's cores; then training throughput of the serial
    trainer (before and after the clusters; the ratios are to their mean) and of the cluster
-   with 1 and 2 actors, each process's CPU share and CPU per env step, and the fraction
-   of the limit reached (bench/costs.py, bench/throughput.py); every run with `--update`
+   with 1 and 2 actors, each process's CPU share and CPU per env step, the learner thread's
+   CPU per update (the update, the replay sample, the rest) and what it waited for, and the
+   fraction of the limit reached (bench/costs.py, bench/throughput.py); every run with `--update`
    (default compiled, as the paper-protocol command).
 
 Writes bench-results/bench.json and bench-results/bench.png. Run nothing else meanwhile: the
@@ -117,6 +118,10 @@ def bench_throughput(args: argparse.Namespace) -> dict:
                   + "; CPU ms per env step " + ", ".join(
                       f"{n} {ms:.2f}" for n, ms in result["cpu_ms_per_env_step"].items()),
                   flush=True)
+            learner = result["learner_cpu_ms_per_update"] or {}
+            print("      learner thread, CPU ms per update: " + ", ".join(
+                f"{part} {ms:.2f}" for part, ms in learner.items()) + "; waited (s): " + ", ".join(
+                f"{why} {s:.1f}" for why, s in result["learner_waits_s"].items()), flush=True)
         rows[env_id] = row
     return rows
 

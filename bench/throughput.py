@@ -64,4 +64,5 @@ def run_cluster(setting: Setting, actors: int, port: int) -> dict:
         raise SystemExit(f"cluster with {actors} actor(s) failed:\n{proc.stdout[-2000:]}{proc.stderr[-2000:]}")
     summary = json.loads((Path(cfg.runs_dir) / run_id / "summary.json").read_text())
     return {k: summary[k] for k in ("env_steps_per_s", "updates_per_s", "env_steps", "updates",
-                                     "policy_lag", "learner_idle_fraction", "cpu", "placement")}
+                                     "policy_lag", "learner_idle_fraction", "learner_waits_s",
+                                     "learner_cpu_ms_per_update", "cpu", "placement")}

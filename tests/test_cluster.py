@@ -150,6 +150,17 @@ def test_the_run_completes_and_reports(cluster):
     assert "recording: rerun" in cluster["output"]
 
 
+def test_the_summary_splits_the_learners_cpu_and_its_waits(cluster):
+    summary = json.loads((cluster["run_dir"] / "summary.json").read_text())
+    cpu = summary["learner_cpu_ms_per_update"]
+    assert set(cpu) == {"update", "replay_sample", "rest"}
+    assert cpu["update"] > 10 * cpu["replay_sample"] > 0 and cpu["rest"] > 0
+    waits = summary["learner_waits_s"]
+    assert set(waits) == {"data", "lambda", "boundary"} and waits["data"] > 0
+    assert sum(waits.values()) == pytest.approx(
+        summary["learner_idle_fraction"] * summary["train_seconds"], abs=0.02)
+
+
 def test_the_summary_holds_every_process_cpu_share(cluster):
     cpu = json.loads((cluster["run_dir"] / "summary.json").read_text())["cpu"]
     shares = {name: p["share"] for name, p in cpu["processes"].items()}

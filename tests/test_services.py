@@ -18,7 +18,7 @@ from common.service import load_policy_state, policy_arrays, weight_shapes
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
 from services.ensemble.service import LOST_AFTER_S, lost_rows, missed_rows, score_rows
 from services.learner.service import (FINAL_EVAL_TIMEOUT_S, insert_room, lambda_too_old,
-                                      policy_lag, run_over, take_rows)
+                                      policy_lag, run_over, take_rows, wait_reason)
 
 
 def rows(start, n):
@@ -58,6 +58,16 @@ def test_policy_lag_counts_the_updates_since_the_acting_policy():
 def test_the_learner_waits_for_a_lambda_no_older_than_the_allowed_lag():
     assert not lambda_too_old(100, 100, 0) and lambda_too_old(101, 100, 0)
     assert not lambda_too_old(150, 100, 50) and lambda_too_old(151, 100, 50)
+
+
+def test_a_waiting_learner_says_what_it_waits_for():
+    # updates due but none done: lambda_t was too old
+    assert wait_reason(updates=10, target=12, pending_rows=0, insert_room_now=5) == "lambda"
+    # rows received but held at an evaluation or checkpoint step
+    assert wait_reason(updates=12, target=12, pending_rows=8, insert_room_now=0) == "boundary"
+    # nothing left to insert or to update: the actors are behind
+    assert wait_reason(updates=12, target=12, pending_rows=0, insert_room_now=0) == "data"
+    assert wait_reason(updates=12, target=12, pending_rows=0, insert_room_now=5) == "data"
 
 
 def test_the_run_ends_with_the_last_eval_or_after_the_final_eval_timeout():

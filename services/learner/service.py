@@ -39,6 +39,8 @@ from common.telemetry import update_entities
 from common import wire
 
 UPDATES_PER_POLL = 4
+IDLE_SLEEP_S = 0.002
+WAIT_REASONS = ("data", "lambda", "boundary")
 FINAL_EVAL_TIMEOUT_S = 900.0
 EVAL_ACTOR = "actor-eval"  # the eval actor's name on the bus (service actor, instance eval)
 
@@ -81,6 +83,17 @@ def policy_lag(updates: int, versions: np.ndarray) -> np.ndarray:
 def lambda_too_old(env_steps: int, lambda_step: int, max_lag: int) -> bool:
     """Whether a lambda_t scored at `lambda_step` is more than `max_lag` env steps old."""
     return env_steps - lambda_step > max_lag
+
+
+def wait_reason(updates: int, target: int, pending_rows: int, insert_room_now: int) -> str:
+    """Why a learner with no update to do waits: `lambda` (updates are due, but lambda_t is too
+    old), `boundary` (received rows wait for an evaluation or checkpoint step to be served),
+    or `data` (every row received is in the replay, and its updates are done)."""
+    if updates < target:
+        return "lambda"
+    if pending_rows and insert_room_now == 0:
+        return "boundary"
+    return "data"
 
 
 def run_over(finished_at: float | None, now: float, last_eval_step: int, final_eval_step: int,
@@ -165,7 +178,16 @@ class LearnerService:
         self.rates = (0.0, 0.0)
         self.first_insert: float | None = None  # throughput counts from the first data ...
         self.finished_at: float | None = None  # ... to the last update
-        self.idle_s = 0.0  # time spent waiting for data: > 0 means the actors are the bottleneck
+        # seconds spent waiting while training, by WAIT_REASONS: data > 0 means the actors
+        # were the bottleneck at times, lambda the ensemble
+        self.waits: Counter[str] = Counter()
+        # this process's learner thread CPU in training (seconds): the updates and the replay
+        # samples, counted from its first update; `cpu_training` is the whole loop's, set when
+        # training ends
+        self.cpu: Counter[str] = Counter()
+        self.cpu_updates = 0
+        self.cpu_start: float | None = None
+        self.cpu_training: float | None = None
         if saved:
             self._restore(saved)
         ctx.ready()
@@ -181,7 +203,7 @@ class LearnerService:
                 "lambda": self.lam, "lambda_messages": self.lambda_messages,
                 "lambda_lag": self.lambda_lag.report(), "initial_weights": self.initial_weights,
                 "policy_lag": self.lag_sum / max(self.lag_count, 1),
-                "idle_s": round(self.idle_s, 1)}
+                "waits_s": {k: round(v, 1) for k, v in self.waits.items()}}
 
     def target_updates(self) -> int:
         return self.rate.target_updates(self.env_steps)
@@ -253,7 +275,15 @@ class LearnerService:
                 break
             if self.lambda_from_ensemble:
                 self.lambda_lag.add(self.env_steps - self.lambda_step)
-            metrics = self.learner.update(to_tensors(self.replay.sample(cfg.sac.batch_size)), self.lam)
+            start = time.thread_time()
+            if self.cpu_start is None:
+                self.cpu_start = start
+            batch = to_tensors(self.replay.sample(cfg.sac.batch_size))
+            sampled = time.thread_time()
+            metrics = self.learner.update(batch, self.lam)
+            self.cpu["replay_sample"] += sampled - start
+            self.cpu["update"] += time.thread_time() - sampled
+            self.cpu_updates += 1
             check_finite_losses(metrics, self.learner.updates)
             done_any = True
             if self.learner.updates % cfg.cluster.weights_every == 0:
@@ -314,7 +344,7 @@ class LearnerService:
             "lambda_step": self.lambda_step, "lambda_lag": vars(self.lambda_lag),
             "next_snapshot": self.next_snapshot, "last_snapshot": self.last_snapshot,
             "last_eval_step": self.last_eval_step, "last_eval_return": self.last_eval_return,
-            "eval_seconds": self.eval_seconds, "idle_s": self.idle_s,
+            "eval_seconds": self.eval_seconds, "waits": dict(self.waits),
             "train_seconds": now - (self.first_insert or now),
             "rng": checkpoint.global_rng_state(), "metrics_bytes": self.metrics.tell(),
         }
@@ -335,7 +365,7 @@ class LearnerService:
         vars(self.lambda_lag).update(state["lambda_lag"])
         self.next_snapshot, self.last_snapshot = state["next_snapshot"], state["last_snapshot"]
         self.last_eval_step, self.last_eval_return = state["last_eval_step"], state["last_eval_return"]
-        self.eval_seconds, self.idle_s = state["eval_seconds"], state["idle_s"]
+        self.eval_seconds, self.waits = state["eval_seconds"], Counter(state["waits"])
         self.first_insert = time.monotonic() - state["train_seconds"]
         checkpoint.set_global_rng_state(state["rng"])
         every, total = self.ctx.cfg.train.checkpoint_every, self.ctx.cfg.train.total_steps
@@ -407,6 +437,8 @@ class LearnerService:
                     last_notice = now
             if self.finished_at is None and self._finished_training():
                 self.finished_at = now
+                if self.cpu_start is not None:
+                    self.cpu_training = time.thread_time() - self.cpu_start
                 self._publish_weights()
                 self._publish_progress(done=True)
                 ctx.say(f"training done: {self.env_steps} env steps, {self.learner.updates} "
@@ -415,8 +447,10 @@ class LearnerService:
                 self._finish(now - start)
                 return
             if not busy:
-                time.sleep(0.002)
-                self.idle_s += 0.002
+                if self.finished_at is None:
+                    self.waits[wait_reason(self.learner.updates, self.target_updates(),
+                                           len(self.pending), self._insert_limit())] += IDLE_SLEEP_S
+                time.sleep(IDLE_SLEEP_S)
 
     def _waiting_for(self) -> str:
         """What the learner is waiting for, as a ' | ...' suffix of its status line."""
@@ -435,6 +469,16 @@ class LearnerService:
         elif self.next_checkpoint == self.env_steps and self.last_eval_step < self.last_snapshot:
             waiting = f" | checkpoint waits for the eval of env step {self.last_snapshot}"
         return waiting
+
+    def _cpu_per_update(self) -> dict[str, float] | None:
+        """Learner-thread CPU ms per update in training (this process): the update itself, the
+        replay sample, and the `rest` of the loop (intake, rate control, weights, logs)."""
+        if not self.cpu_updates or self.cpu_start is None:
+            return None
+        loop = self.cpu_training if self.cpu_training is not None else time.thread_time() - self.cpu_start
+        ms = {k: 1e3 * self.cpu[k] / self.cpu_updates for k in ("update", "replay_sample")}
+        ms["rest"] = 1e3 * loop / self.cpu_updates - sum(ms.values())
+        return ms
 
     def _status_line(self) -> None:
         cfg = self.ctx.cfg
@@ -461,7 +505,9 @@ class LearnerService:
                    "max_lambda_lag": ctx.cfg.cluster.max_lambda_lag,
                    "initial_weights": self.initial_weights,
                    "checkpoint_seconds": max(self.checkpoint_seconds, default=None),
-                   "learner_idle_fraction": self.idle_s / training,
+                   "learner_idle_fraction": sum(self.waits.values()) / training,
+                   "learner_waits_s": {k: round(self.waits[k], 2) for k in WAIT_REASONS},
+                   "learner_cpu_ms_per_update": self._cpu_per_update(),
                    "dropped_payloads": dict(ctx.node.drops.counts),
                    "over_share": dict(self.intake.over_share),
                    "surplus_transitions": self.surplus, "run_dir": str(ctx.run_dir)}
