@@ -26,6 +26,7 @@ from common.config import MISSING, UPDATE_MODES, config_differences, lookup
 from experiments.grids import GRIDS, RunSpec, grid
 
 CLUSTER_BASE_PORT = 7800
+STOP_TIMEOUT_S = 60.0  # a run still alive this long after SIGTERM is killed
 
 
 def same_config(spec: RunSpec, runs_dir: Path) -> bool:
@@ -89,6 +90,23 @@ class Running:
     started: float
 
 
+def stop(running: list[Running], timeout_s: float = STOP_TIMEOUT_S) -> list[str]:
+    """SIGTERM every running run, wait up to `timeout_s` for them all, SIGKILL the rest; the
+    ids of the killed ones (a serial run dies at once, a cluster stops its services first)."""
+    for r in running:
+        r.proc.terminate()
+    deadline = time.monotonic() + timeout_s
+    killed = []
+    for r in running:
+        try:
+            r.proc.wait(timeout=max(deadline - time.monotonic(), 0.0))
+        except subprocess.TimeoutExpired:
+            r.proc.kill()
+            r.proc.wait()
+            killed.append(r.spec.run_id)
+    return killed
+
+
 def fmt_duration(seconds: float) -> str:
     seconds = int(seconds)
     return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else \
@@ -148,10 +166,9 @@ def sweep(name: str, specs: list[RunSpec], runs_dir: Path, jobs: int, mode: str,
             time.sleep(0.5)
     except KeyboardInterrupt:
         print("interrupted: stopping the running runs (they restart on the next sweep)", flush=True)
-        for r in running:
-            r.proc.terminate()
-        for r in running:
-            r.proc.wait()
+        for run_id in stop(running):
+            print(f"  {run_id} was still running {STOP_TIMEOUT_S:.0f} s after SIGTERM: killed",
+                  flush=True)
         return 130
     print(f"grid {name}: finished in {fmt_duration(time.monotonic() - start)}"
           + (f"; failed: {', '.join(failed)}" if failed else ""), flush=True)

@@ -12,6 +12,7 @@ import pytest
 
 from common.config import preset, set_field
 from experiments.grids import GRIDS, grid
+from experiments.sweep import Running, stop
 from experiments.report import report
 from experiments.runs import load_runs
 
@@ -132,6 +133,21 @@ def test_unfinished_runs_are_left_out_unless_asked(tmp_path):
     assert load_runs(tmp_path) == []
     assert "| linear | ours | 10.0 ± 0.0 (1 seed)" in report(tmp_path, tmp_path / "o", plots=False,
                                                        partial=True)
+
+
+def test_stopping_a_sweep_kills_a_run_that_outlives_sigterm():
+    spec = grid("smoke")[0]
+    stubborn = "import signal, sys, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); " \
+               "print(flush=True); time.sleep(60)"
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+             for code in (stubborn, "import time; print(flush=True); time.sleep(60)")]
+    for p in procs:  # both are up, the stubborn one ignoring SIGTERM
+        p.stdout.readline()
+    running = [Running(spec, p, slot, 0.0) for slot, p in enumerate(procs)]
+    started = time.monotonic()
+    assert stop(running, timeout_s=1.0) == [spec.run_id]  # only the stubborn one was killed
+    assert time.monotonic() - started < 10
+    assert procs[0].returncode == -signal.SIGKILL and procs[1].returncode == -signal.SIGTERM
 
 
 @pytest.mark.slow
