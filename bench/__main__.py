@@ -5,10 +5,10 @@
    (bench/update.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
    `replay`: a minibatch out of a full 50K replay, whole-row store against column arrays
    (bench/replay.py);
-3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation
-   and the limit they set on this machine's cores; then training throughput of the serial
-   trainer (before and after the clusters; the ratios are to their mean) and of the cluster
-   with 1 and 2 actors, each process's CPU share and CPU per env step, the learner thread's
+3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation,
+   timed before and after the runs, and the limit the lesser of each sets on this machine's
+   cores; training throughput of the serial trainer (before and after the clusters; the
+   ratios are to their mean) and of the cluster with 1 and 2 actors, each process's CPU share and CPU per env step, the learner thread's
    CPU per update (the update, the replay sample, the rest) and what it waited for, and the
    fraction of the limit reached (bench/costs.py, bench/throughput.py); every run with `--update`
    (default compiled, as the paper-protocol command).
@@ -80,30 +80,40 @@ def bench_replay(args: argparse.Namespace) -> dict:
     return result
 
 
+def _costs_line(cost: dict[str, float]) -> str:
+    return (f"env step {cost['env_step_s'] * 1e3:.2f} ms, update {cost['update_s'] * 1e3:.2f} ms, "
+            f"ensemble {cost['ensemble_step_s'] * 1e3:.2f} ms")
+
+
 def bench_throughput(args: argparse.Namespace) -> dict:
     rows = {}
     cpus = usable_cpus()
     for i, env_id in enumerate(ENVS):
         setting = Setting(args.method, args.level, env_id, args.steps, args.update)
         cfg = throughput.bench_config(setting, "costs")
-        cost = costs.measure_costs(cfg)
-        ceiling, bound_by = costs.limit(cost, cfg.train.updates_per_step, cpus)
+        # the isolated costs are timed before and after the runs, and the limit takes each
+        # part's lesser time: a slow minute in one of the two does not move it
+        before = costs.measure_costs(cfg)
+        print(f"  {env_id}: before the runs, " + _costs_line(before), flush=True)
         first_serial = throughput.run_serial(setting)
-        row = {"costs": cost, "limit_env_steps_per_s": ceiling, "limit_set_by": bound_by, "cpus": cpus,
-               "serial": first_serial}
-        print(f"  {env_id}: env step {cost['env_step_s'] * 1e3:.2f} ms, update "
-              f"{cost['update_s'] * 1e3:.2f} ms, ensemble {cost['ensemble_step_s'] * 1e3:.2f} ms "
-              f"-> limit {ceiling:.1f} env steps/s ({bound_by}); serial "
-              f"{row['serial']['env_steps_per_s']:.1f}", flush=True)
+        print(f"    serial {first_serial['env_steps_per_s']:.1f} env steps/s", flush=True)
         clusters = {actors: throughput.run_cluster(setting, actors, args.port + 10 * i + actors)
                     for actors in (1, 2)}
         # serial again after the clusters: the ratios are to the mean of the two serial runs,
         # so that a drift of the machine's speed over the minutes between them cancels
         second = throughput.run_serial(setting, repeat=1)["env_steps_per_s"]
+        after = costs.measure_costs(cfg)
+        cost = costs.least(before, after)
+        ceiling, bound_by = costs.limit(cost, cfg.train.updates_per_step, cpus)
+        row = {"costs": cost, "costs_before_after": [before, after],
+               "limit_env_steps_per_s": ceiling, "limit_set_by": bound_by, "cpus": cpus,
+               "serial": first_serial}
         row["serial"]["runs_env_steps_per_s"] = [first_serial["env_steps_per_s"], second]
         row["serial"]["env_steps_per_s"] = (first_serial["env_steps_per_s"] + second) / 2
         print(f"    serial again {second:.1f} env steps/s; the mean of the two, "
-              f"{row['serial']['env_steps_per_s']:.1f}, is the ratios' base", flush=True)
+              f"{row['serial']['env_steps_per_s']:.1f}, is the ratios' base; after the runs, "
+              + _costs_line(after) + f"; the lesser of each -> limit {ceiling:.1f} env steps/s "
+              f"({bound_by})", flush=True)
         for actors, result in clusters.items():
             result["x_serial"] = result["env_steps_per_s"] / row["serial"]["env_steps_per_s"]
             result["fraction_of_limit"] = result["env_steps_per_s"] / ceiling

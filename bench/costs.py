@@ -70,6 +70,12 @@ def measure_costs(cfg: RunConfig, env_steps: int = 400, updates: int = 200,
     return costs
 
 
+def least(*measured: dict[str, float]) -> dict[str, float]:
+    """Each part's least cost over measurements taken minutes apart: load on a shared machine
+    only ever adds time, so the least is the one a slow minute did not inflate."""
+    return {name: min(m[name] for m in measured) for name in measured[0]}
+
+
 def limit(costs: dict[str, float], updates_per_step: float, cpus: int) -> tuple[float, str]:
     """Env steps/s when `cpus` cores do nothing but env steps, updates and ensemble steps, and
     what sets it: all the cores, or the one core of the learner."""
