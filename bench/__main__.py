@@ -8,10 +8,11 @@
 3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation,
    timed before and after the runs, and the limit the lesser of each sets on this machine's
    cores; training throughput of the serial trainer (before and after the clusters; the
-   ratios are to their mean) and of the cluster with 1 and 2 actors, each process's CPU share and CPU per env step, the learner thread's
-   CPU per update (the update, the replay sample, the rest) and what it waited for, and the
-   fraction of the limit reached (bench/costs.py, bench/throughput.py); every run with `--update`
-   (default compiled, as the paper-protocol command).
+   ratios are to their mean) and of the cluster with 1 and 2 actors, each process's CPU share
+   and CPU per env step, the learner thread's CPU per update (the update, the replay sample,
+   the rest) and what it waited for, and the fraction of the limit reached (bench/costs.py,
+   bench/throughput.py); every run with `--update` (default compiled, as the paper-protocol
+   command).
 
 Writes bench-results/bench.json and bench-results/bench.png. Run nothing else meanwhile: the
 ratios are only meaningful on an otherwise idle machine.

@@ -39,7 +39,8 @@ def measure(rows: int = 50_000, batch: int = 256, draws: int = 300) -> dict[str,
             to_tensors(draw(idx))
             times[name].append(1e6 * (time.perf_counter() - start))
     result = {f"{name}_us": statistics.median(values) for name, values in times.items()}
-    result.update(rows=rows, batch=batch, speedup=result["column_arrays_us"] / result["row_store_us"])
+    result.update(rows=rows, batch=batch,
+                  speedup=result["column_arrays_us"] / result["row_store_us"])
     return result
 
 

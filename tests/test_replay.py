@@ -48,7 +48,8 @@ def test_a_sampled_row_keeps_its_columns_together_and_each_comes_out_contiguous(
     batch = buf.sample(300)
     assert np.array_equal(batch["x"][:, 0], batch["r"] / 10)
     assert np.array_equal(batch["x"][:, 1], -batch["x"][:, 0])
-    assert np.allclose(batch["grid"] - batch["x"][:, :1, None], np.arange(6).reshape(2, 3) / 10, atol=1e-4)
+    assert np.allclose(batch["grid"] - batch["x"][:, :1, None], np.arange(6).reshape(2, 3) / 10,
+                       atol=1e-4)
     assert all(column.flags.c_contiguous for column in batch.values())
     idx = buf.sample_index((4, 7))
     members = buf.rows_at(idx)
