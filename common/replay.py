@@ -10,8 +10,8 @@ class ReplayBuffer:
 
     The columns share one (capacity, width) array, a row's columns side by side: a sampled
     row is then one run of memory instead of one scattered piece per column. With the caches
-    cold, as an update leaves them, a 256-row minibatch of a full bagsac replay came out 1.35x
-    faster than from one array per column (185 against 250 us, bench/replay.py).
+    cold, as an update leaves them, a 256-row minibatch of a full bagsac replay came out
+    1.31-1.47x faster than from one array per column (`make bench`, section replay).
     """
 
     def __init__(self, capacity: int, columns: dict[str, tuple[int, ...]], seed: int):
