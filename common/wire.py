@@ -199,8 +199,10 @@ class Schemas:
         self.progress = Schema("bagsac.progress", 1, {
             "sender": str, "env_step": int, "updates": int, "policy_version": int, "lambda": NUMBER,
             "updates_per_s": NUMBER, "env_steps_per_s": NUMBER, "done": bool,
-            "inserted": dict},  # inserted: transitions taken into replay, per actor id
-            ranges={"env_step": step, "updates": count, "policy_version": count, "lambda": lam})
+            "inserted": dict,  # inserted: transitions taken into replay, per actor id
+            "starved_s": NUMBER},  # seconds the learner waited for data or lambda_t in training
+            ranges={"env_step": step, "updates": count, "policy_version": count, "lambda": lam,
+                    "starved_s": count})
         self.eval = Schema("bagsac.eval", 1, {
             "sender": str, "env_step": int, "mean_return": NUMBER, "std_return": NUMBER,
             "collision_rate": NUMBER, "mean_speed": NUMBER, "mean_length": NUMBER,

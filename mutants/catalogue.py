@@ -187,8 +187,11 @@ MUTANTS = [
             "pending[0] = (sender, {k: v[room + 1:] for k, v in batch.items()})")),
     mutant("lambda-lag-inclusive", "a lambda exactly max_lag old counts as too old",
            SERVICE_TESTS,
-           (LEARNER, "return env_steps - lambda_step > max_lag",
-            "return env_steps - lambda_step >= max_lag")),
+           (LEARNER, "and env_steps - lambda_step > max_lag",
+            "and env_steps - lambda_step >= max_lag")),
+    mutant("lambda-lag-checked-in-warmup", "the learner waits for a fresh lambda_t in the "
+           "schedule's warmup, where every lambda_t is lambda_max", SERVICE_TESTS,
+           (LEARNER, "return env_steps >= warmup_steps and env_steps", "return env_steps")),
     mutant("final-eval-no-timeout", "the learner waits forever for the last eval", SERVICE_TESTS,
            (LEARNER, "or now - finished_at > timeout_s)", ")")),
     mutant("ensemble-ignores-warmup-origin", "a late ensemble's warmup counts from step 0",
@@ -239,6 +242,15 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
     mutant("placement-no-warmup", "the first probe starts as updates begin", ("tests/test_placement.py",),
            ("services/cluster/placement.py", "self._hold_until = now + self.warmup_s",
             "self._hold_until = now")),
+    mutant("placement-probes-a-saturated-learner", "a learner alone that never waits is taken "
+           "for starved, so shared is probed", ("tests/test_placement.py",),
+           ("services/cluster/placement.py", "saturated = starved <= self.starved_max",
+            "saturated = False")),
+    mutant("placement-starved-by-boundary-waits", "the learner's progress counts its waits at "
+           "evaluation and checkpoint steps as starved", ("tests/test_services.py",),
+           ("services/learner/service.py",
+            'return waits.get("data", 0.0) + waits.get("lambda", 0.0)',
+            "return sum(waits.values())")),
     mutant("telemetry-close-drops-queued-rows", "close() leaves the queued rows unsent",
            ("tests/test_telemetry.py",),
            ("common/telemetry.py", """        try:

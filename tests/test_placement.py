@@ -19,18 +19,23 @@ from services.cluster.placement import (LEARNER_ALONE, SHARED, AdaptivePlacement
 @dataclass
 class SimulatedRun:
     """A run's counters under placements: the actors produce env steps at produce[p] (paused
-    while `lead` steps ahead of the learner), the learner updates at most learn[p] a second."""
+    while `lead` steps ahead of the learner), the learner updates at most learn[p] a second
+    and counts the time it had nothing to update as starved."""
 
     produce: dict[str, float]
     learn: dict[str, float]
     lead: float = 256.0
     env_steps: float = 0.0
     updates: float = 0.0
+    starved_s: float = 0.0
 
     def advance(self, placement: str, dt: float) -> None:
         room = max(self.lead - (self.env_steps - self.updates), 0.0)
         self.env_steps += min(self.produce[placement] * dt, room + self.learn[placement] * dt)
-        self.updates = min(self.updates + self.learn[placement] * dt, self.env_steps)
+        can = self.learn[placement] * dt
+        done = min(self.updates + can, self.env_steps) - self.updates
+        self.updates += done
+        self.starved_s += dt * (1.0 - done / can)
 
 
 def drive(policy: AdaptivePlacement, run: SimulatedRun, until: float, start: float = 0.0,
@@ -39,31 +44,60 @@ def drive(policy: AdaptivePlacement, run: SimulatedRun, until: float, start: flo
     it ran, one per reading."""
     ran, now = [], start
     while now < until:
-        current = policy.tick(now, int(run.env_steps), int(run.updates))
+        current = policy.tick(now, int(run.env_steps), int(run.updates), run.starved_s)
         ran.append(current)
         run.advance(current, dt)
         now += dt
     return ran
 
 
-def test_adaptive_keeps_the_faster_placement_and_probes_again():
-    policy = AdaptivePlacement(warmup_s=2.0, window_s=4.0, settle_s=1.0, hold_s=60.0)
+def stretches(ran: list[str]) -> list[str]:
+    """The placements in the order they ran, each stretch once."""
+    return [p for i, p in enumerate(ran) if i == 0 or ran[i - 1] != p]
+
+
+def probes(policy: AdaptivePlacement) -> list[dict]:
+    return [d for d in policy.decisions if "env_steps_per_s" in d]
+
+
+def test_a_saturated_learner_stays_alone_and_shared_is_never_probed():
+    """The learner alone updates 200/s with the actors able to give 300: it never waits, so
+    no placement can be faster, and the policy only keeps reading."""
+    policy = AdaptivePlacement(warmup_s=2.0, window_s=3.0, settle_s=0.5)
     run = SimulatedRun(produce={SHARED: 300.0, LEARNER_ALONE: 300.0},
                        learn={SHARED: 150.0, LEARNER_ALONE: 200.0})
+    ran = drive(policy, run, until=200.0)
+    assert run.updates > 0 and stretches(ran) == [SHARED, LEARNER_ALONE]  # shared until updates
+    assert not probes(policy)
+    [verdict] = policy.decisions  # one line for the verdict, not one per window
+    assert verdict["chose"] == LEARNER_ALONE and verdict["learner_starved"] <= policy.starved_max
+
+
+def test_a_starved_learner_probes_keeps_the_faster_and_probes_again():
+    """The learner alone waits for actors that make 140 steps/s on one CPU: the policy probes,
+    keeps shared (200/s) for hold_s, probes again, and once the learner alone is the faster
+    and saturated it stops probing."""
+    policy = AdaptivePlacement(warmup_s=2.0, window_s=4.0, settle_s=1.0, hold_s=60.0)
+    run = SimulatedRun(produce={SHARED: 300.0, LEARNER_ALONE: 140.0},
+                       learn={SHARED: 200.0, LEARNER_ALONE: 300.0})
     ran = drive(policy, run, until=40.0)
-    [decision] = policy.decisions
-    assert decision["chose"] == LEARNER_ALONE
-    assert decision["env_steps_per_s"][SHARED] == pytest.approx(150.0, rel=0.05)
-    assert decision["env_steps_per_s"][LEARNER_ALONE] == pytest.approx(200.0, rel=0.05)
-    assert ran[-1] == LEARNER_ALONE
-    # the probe ran shared, learner-alone twice, shared, each in one stretch
-    stretches = [p for i, p in enumerate(ran) if i == 0 or ran[i - 1] != p]
-    assert stretches == [SHARED, LEARNER_ALONE, SHARED, LEARNER_ALONE]
-    # the machine changes: the next probe, hold_s later, goes back to shared
-    run.produce, run.learn = {SHARED: 210.0, LEARNER_ALONE: 140.0}, {SHARED: 300.0, LEARNER_ALONE: 300.0}
-    drive(policy, run, until=130.0, start=40.0)
-    assert [d["chose"] for d in policy.decisions] == [LEARNER_ALONE, SHARED]
-    assert policy.decisions[1]["at_s"] - policy.decisions[0]["at_s"] >= 60.0
+    assert policy.decisions[0]["chose"] == "probe" and policy.decisions[0]["learner_starved"] > 0.4
+    [decision] = probes(policy)
+    assert decision["chose"] == SHARED
+    assert decision["env_steps_per_s"][SHARED] == pytest.approx(200.0, rel=0.05)
+    assert decision["env_steps_per_s"][LEARNER_ALONE] == pytest.approx(140.0, rel=0.05)
+    assert ran[-1] == SHARED
+    # updates begin, the learner alone is found starved, then the probe ran shared,
+    # learner-alone twice, shared, each in one stretch
+    assert stretches(ran) == [SHARED, LEARNER_ALONE, SHARED, LEARNER_ALONE, SHARED]
+    # the machine changes: the next probe, hold_s later, finds learner-alone faster and
+    # saturated, and no probe follows it
+    run.produce, run.learn = {SHARED: 300.0, LEARNER_ALONE: 300.0}, {SHARED: 150.0, LEARNER_ALONE: 200.0}
+    ran = drive(policy, run, until=300.0, start=40.0)
+    assert [d["chose"] for d in probes(policy)] == [SHARED, LEARNER_ALONE]
+    assert probes(policy)[1]["at_s"] - probes(policy)[0]["at_s"] >= 60.0
+    assert policy.decisions[-1]["chose"] == LEARNER_ALONE and "learner_starved" in policy.decisions[-1]
+    assert ran[-1] == LEARNER_ALONE and len(probes(policy)) == 2
 
 
 def test_a_growing_actor_lead_is_not_taken_for_speed():
@@ -73,28 +107,29 @@ def test_a_growing_actor_lead_is_not_taken_for_speed():
     policy = AdaptivePlacement(warmup_s=0.0, window_s=3.0, settle_s=0.5)
     run = SimulatedRun(produce={SHARED: 250.0, LEARNER_ALONE: 180.0},
                        learn={SHARED: 150.0, LEARNER_ALONE: 400.0})
-    drive(policy, run, until=20.0)
-    [decision] = policy.decisions
+    drive(policy, run, until=25.0)
+    [decision] = probes(policy)
     assert decision["chose"] == LEARNER_ALONE
     assert decision["env_steps_per_s"][SHARED] == pytest.approx(150.0, rel=0.05)
 
 
 def test_adaptive_waits_for_updates_and_leaves_settling_time_out():
     policy = AdaptivePlacement(warmup_s=3.0, window_s=4.0, settle_s=1.0)
-    for t in range(10):  # no updates yet: nothing is probed
+    for t in range(10):  # no updates yet: the actors may use every CPU
         assert policy.tick(float(t), env_steps=100 * t, updates=0) == SHARED
-    assert policy.tick(10.0, 1000, 1) == SHARED and policy._window is None
-    assert policy.tick(12.0, 1200, 200) == SHARED and policy._window is None  # warming up
-    # learner-alone's first second (settling) is a stall: it must not count against it
+    assert policy.tick(10.0, 1000, 1) == LEARNER_ALONE and policy._window is None
+    assert policy.tick(12.0, 1200, 200) == LEARNER_ALONE and policy._window is None  # warming up
+    # the learner waits half the time, so both are probed; learner-alone's first second
+    # (settling) is a stall: it must not count against it
     steps, now = 1300.0, 13.0
     since_change, last = 0.0, None
-    while not policy.decisions:
-        current = policy.tick(now, int(steps), int(steps) - 1000)
+    while not probes(policy):
+        current = policy.tick(now, int(steps), int(steps) - 1000, starved_s=now / 2)
         since_change = 0.0 if current != last else since_change + 0.25
         last = current
         steps += 0.0 if current == LEARNER_ALONE and since_change < 1.0 else 100.0 * 0.25
         now += 0.25
-    assert policy.decisions[0]["env_steps_per_s"][LEARNER_ALONE] == pytest.approx(100.0, rel=0.1)
+    assert probes(policy)[0]["env_steps_per_s"][LEARNER_ALONE] == pytest.approx(100.0, rel=0.1)
 
 
 def test_probe_order_cancels_a_linear_drift():
@@ -102,11 +137,11 @@ def test_probe_order_cancels_a_linear_drift():
     (almost) alike, where AB would favour the first."""
     policy = AdaptivePlacement(warmup_s=0.0, window_s=4.0, settle_s=0.0)
     now, steps = 0.0, 0.0
-    while not policy.decisions:
-        policy.tick(now, int(steps), updates=int(steps))
+    while not probes(policy):
+        policy.tick(now, int(steps), updates=int(steps), starved_s=now / 2)
         steps += (300.0 - 5.0 * now) * 0.1
         now += 0.1
-    r = policy.decisions[0]["env_steps_per_s"]
+    r = probes(policy)[0]["env_steps_per_s"]
     assert abs(r[SHARED] - r[LEARNER_ALONE]) / r[SHARED] < 0.02
 
 

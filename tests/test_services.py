@@ -18,7 +18,8 @@ from common.service import load_policy_state, policy_arrays, weight_shapes
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
 from services.ensemble.service import LOST_AFTER_S, lost_rows, missed_rows, score_rows
 from services.learner.service import (FINAL_EVAL_TIMEOUT_S, insert_room, lambda_too_old,
-                                      policy_lag, run_over, take_rows, wait_reason)
+                                      policy_lag, run_over, starved_seconds, take_rows,
+                                      wait_reason)
 
 
 def rows(start, n):
@@ -56,8 +57,11 @@ def test_policy_lag_counts_the_updates_since_the_acting_policy():
 
 
 def test_the_learner_waits_for_a_lambda_no_older_than_the_allowed_lag():
-    assert not lambda_too_old(100, 100, 0) and lambda_too_old(101, 100, 0)
-    assert not lambda_too_old(150, 100, 50) and lambda_too_old(151, 100, 50)
+    assert not lambda_too_old(100, 100, 0, 0) and lambda_too_old(101, 100, 0, 0)
+    assert not lambda_too_old(150, 100, 50, 0) and lambda_too_old(151, 100, 50, 0)
+    # in the schedule's warmup every lambda_t is lambda_max: none is too old
+    assert not lambda_too_old(799, 0, 50, warmup_steps=800)
+    assert lambda_too_old(800, 0, 50, warmup_steps=800)
 
 
 def test_a_waiting_learner_says_what_it_waits_for():
@@ -68,6 +72,11 @@ def test_a_waiting_learner_says_what_it_waits_for():
     # nothing left to insert or to update: the actors are behind
     assert wait_reason(updates=12, target=12, pending_rows=0, insert_room_now=0) == "data"
     assert wait_reason(updates=12, target=12, pending_rows=0, insert_room_now=5) == "data"
+
+
+def test_the_placement_reads_only_data_and_lambda_waits_as_starved():
+    assert starved_seconds({"data": 1.5, "lambda": 0.25, "boundary": 4.0}) == 1.75
+    assert starved_seconds({"boundary": 4.0}) == 0.0
 
 
 def test_the_run_ends_with_the_last_eval_or_after_the_final_eval_timeout():

@@ -10,10 +10,19 @@ learner waits runnable behind short-lived wake-ups on its core (15% of the time,
 /proc/<pid>/schedstat) while the other core idles. On highway-v0 the actors need more than
 one core, and the learner alone waited for data 26% of the time (no faster than shared).
 
-`cluster.placement=adaptive` (the default) therefore measures: `warmup_s` after updates have
-begun it runs each placement for `window_s` in the order shared, learner-alone, learner-alone,
-shared (a linear drift in the machine's speed cancels out), keeps the faster, and probes again
-every `hold_s`. Every decision is kept for the run's summary.
+`cluster.placement=adaptive` (the default) therefore measures. Before the first update the
+actors fill the replay on every CPU (shared). As updates begin it puts the learner alone, and
+reads there how much of each `window_s` the learner spent waiting for data or lambda_t
+(`starved_s`, from its progress). A learner that waits at most `starved_max` of the time has
+its core to itself and uses all of it, so no placement can update faster: it stays, and reads
+again. A learner that waits longer is starved by the actors' CPUs, and only then are both
+placements probed, each for `window_s`, in the order shared, learner-alone, learner-alone,
+shared (a linear drift in the machine's speed cancels out); the faster is kept for `hold_s`.
+Every decision is kept for the run's summary.
+
+Probing only a starved learner matters on the fast env: there every probe of shared cost its
+windows at 120-160 env steps/s against 170-206 alone, and a 5,000-step bench run spent half
+its training in probes and warm-up shared.
 
 A window's speed is the lesser of its env steps/s and its updates/s over `updates_per_step`:
 actors may run up to `cluster.actor_lead` steps ahead of the learner, so while that lead
@@ -61,19 +70,23 @@ def set_affinity(pid: int, cpus: set[int]) -> bool:
     return True
 
 
+Reading = tuple[float, int, int, float]  # (time, env steps, updates, learner starved s)
+
+
 @dataclass
 class Window:
-    """One probe window: `placement` from `opens_at` on (after settling), counted from the
-    first reading at or after it."""
+    """One window: `placement` from `opens_at` on (after settling), counted from the first
+    reading at or after it. `check`: a saturation check of learner-alone, not a probe."""
 
     placement: str
     opens_at: float
-    start: tuple[float, int, int] | None = None  # (time, env steps, updates) of that reading
+    start: Reading | None = None
+    check: bool = False
 
 
 @dataclass
 class AdaptivePlacement:
-    """The decision logic of `adaptive`, fed with (time, env steps, updates) readings: what
+    """The decision logic of `adaptive`, fed with readings of the run's progress: what
     placement to run now. Pure: the caller applies it."""
 
     updates_per_step: float = 1.0
@@ -81,40 +94,62 @@ class AdaptivePlacement:
     window_s: float = 3.0
     settle_s: float = 0.5
     hold_s: float = 60.0
+    starved_max: float = 0.05  # a learner waiting longer than this in learner-alone is starved
     current: str = SHARED
     decisions: list[dict[str, Any]] = field(default_factory=list)
     _probe: list[tuple[str, float]] = field(default_factory=list)  # (placement, rate) measured
     _window: Window | None = None
     _hold_until: float | None = None  # None: waiting for updates to begin
 
-    def tick(self, now: float, env_steps: int, updates: int) -> str:
-        """The placement to run from `now` on."""
-        reading = (now, env_steps, updates)
+    def tick(self, now: float, env_steps: int, updates: int, starved_s: float = 0.0) -> str:
+        """The placement to run from `now` on; `starved_s`: the seconds the learner has waited
+        for data or lambda_t so far."""
+        reading = (now, env_steps, updates, starved_s)
         if self._hold_until is None:  # waiting for updates to begin
             if updates > 0:
                 self._hold_until = now + self.warmup_s
+                self.current = LEARNER_ALONE
             return self.current
         w = self._window
         if w is None:
             if now >= self._hold_until:
-                self._open(reading, PROBE_ORDER[0])
+                if self.current == LEARNER_ALONE:
+                    self._window = Window(LEARNER_ALONE, now, reading, check=True)
+                else:
+                    self._open(reading, PROBE_ORDER[0])
         elif w.start is None:
             if now >= w.opens_at:
                 w.start = reading
         elif now - w.start[0] >= self.window_s:
-            self._probe.append((w.placement, self.speed(w.start, reading)))
-            if len(self._probe) < len(PROBE_ORDER):
-                self._open(reading, PROBE_ORDER[len(self._probe)])
+            if w.check:
+                self._checked(now, (starved_s - w.start[3]) / (now - w.start[0]), reading)
             else:
-                self._decide(now)
+                self._probe.append((w.placement, self.speed(w.start, reading)))
+                if len(self._probe) < len(PROBE_ORDER):
+                    self._open(reading, PROBE_ORDER[len(self._probe)])
+                else:
+                    self._decide(now)
         return self.current
 
-    def speed(self, start: tuple[float, int, int], end: tuple[float, int, int]) -> float:
+    def speed(self, start: Reading, end: Reading) -> float:
         """Env steps/s the run sustained between two readings (see the module docstring)."""
         seconds = end[0] - start[0]
         return min(end[1] - start[1], (end[2] - start[2]) / self.updates_per_step) / seconds
 
-    def _open(self, reading: tuple[float, int, int], placement: str) -> None:
+    def _checked(self, now: float, starved: float, reading: Reading) -> None:
+        """A saturation check's verdict: keep learner-alone and check again, or probe."""
+        saturated = starved <= self.starved_max
+        last = self.decisions[-1] if self.decisions else {}
+        if "learner_starved" not in last or (last["learner_starved"] <= self.starved_max) != saturated:
+            self.decisions.append({"at_s": round(now, 1), "chose": LEARNER_ALONE if saturated
+                                   else "probe", "learner_starved": round(starved, 3)})
+        self._window = None
+        if saturated:
+            self._hold_until = now
+        else:
+            self._open(reading, PROBE_ORDER[0])
+
+    def _open(self, reading: Reading, placement: str) -> None:
         """Start a probe window; a change of placement first settles for `settle_s`."""
         if placement == self.current:
             self._window = Window(placement, reading[0], reading)
@@ -130,6 +165,17 @@ class AdaptivePlacement:
                                "env_steps_per_s": {p: round(r, 1) for p, r in rates.items()}})
         self._probe, self._window = [], None
         self._hold_until = now + self.hold_s
+
+
+def decision_line(d: Mapping[str, Any]) -> str:
+    """One line for the launcher's output on a decision of AdaptivePlacement."""
+    if "learner_starved" in d:
+        verdict = ("the learner is the bottleneck: it stays alone" if d["chose"] == LEARNER_ALONE
+                   else "the actors' CPUs starve it: probing shared")
+        return f"placement: learner-alone, learner waiting {d['learner_starved']:.0%} ({verdict})"
+    rates = d["env_steps_per_s"]
+    return (f"placement: {d['chose']} ({rates[d['chose']]:.0f} env/s; shared "
+            f"{rates[SHARED]:.0f}, learner-alone {rates[LEARNER_ALONE]:.0f})")
 
 
 class Placer:
@@ -170,12 +216,10 @@ class Placer:
         p = self.progress()
         now = time.monotonic() - self.started
         before = len(self.policy.decisions)
-        chosen = self.policy.tick(now, int(p.get("env_step", 0)), int(p.get("updates", 0)))
+        chosen = self.policy.tick(now, int(p.get("env_step", 0)), int(p.get("updates", 0)),
+                                  float(p.get("starved_s", 0.0)))
         if len(self.policy.decisions) > before:
-            d = self.policy.decisions[-1]
-            rates = d["env_steps_per_s"]
-            self.say(f"placement: {d['chose']} ({rates[d['chose']]:.0f} env/s; shared "
-                     f"{rates[SHARED]:.0f}, learner-alone {rates[LEARNER_ALONE]:.0f})")
+            self.say(decision_line(self.policy.decisions[-1]))
         return chosen
 
     def apply(self, placement: str) -> None:

@@ -80,9 +80,11 @@ def policy_lag(updates: int, versions: np.ndarray) -> np.ndarray:
     return updates - versions
 
 
-def lambda_too_old(env_steps: int, lambda_step: int, max_lag: int) -> bool:
-    """Whether a lambda_t scored at `lambda_step` is more than `max_lag` env steps old."""
-    return env_steps - lambda_step > max_lag
+def lambda_too_old(env_steps: int, lambda_step: int, max_lag: int, warmup_steps: int) -> bool:
+    """Whether a lambda_t scored at `lambda_step` is more than `max_lag` env steps old. Never
+    in the first `warmup_steps` env steps: every ensemble-driven schedule holds lambda_max
+    through its warmup, which starts at or after env step 0, so any lambda_t is exact there."""
+    return env_steps >= warmup_steps and env_steps - lambda_step > max_lag
 
 
 def wait_reason(updates: int, target: int, pending_rows: int, insert_room_now: int) -> str:
@@ -94,6 +96,13 @@ def wait_reason(updates: int, target: int, pending_rows: int, insert_room_now: i
     if pending_rows and insert_room_now == 0:
         return "boundary"
     return "data"
+
+
+def starved_seconds(waits: Mapping[str, float]) -> float:
+    """The seconds of `waits` the learner spent for want of data or lambda_t: what the
+    launcher's placement reads as starved (an evaluation or checkpoint step holds it in any
+    placement)."""
+    return waits.get("data", 0.0) + waits.get("lambda", 0.0)
 
 
 def run_over(finished_at: float | None, now: float, last_eval_step: int, final_eval_step: int,
@@ -273,8 +282,8 @@ class LearnerService:
         for _ in range(UPDATES_PER_POLL):
             if self.learner.updates >= self.target_updates() or self._lambda_too_old():
                 break
-            if self.lambda_from_ensemble:
-                self.lambda_lag.add(self.env_steps - self.lambda_step)
+            if self.lambda_from_ensemble and self.env_steps >= cfg.guidance.warmup_steps:
+                self.lambda_lag.add(self.env_steps - self.lambda_step)  # in warmup it is exact
             start = time.thread_time()
             if self.cpu_start is None:
                 self.cpu_start = start
@@ -294,8 +303,9 @@ class LearnerService:
 
     def _lambda_too_old(self) -> bool:
         """Whether the newest lambda_t is more than `cluster.max_lambda_lag` env steps old."""
+        cfg = self.ctx.cfg
         return self.lambda_from_ensemble and lambda_too_old(
-            self.env_steps, self.lambda_step, self.ctx.cfg.cluster.max_lambda_lag)
+            self.env_steps, self.lambda_step, cfg.cluster.max_lambda_lag, cfg.guidance.warmup_steps)
 
     def _log_update(self, metrics: Mapping[str, float]) -> None:
         step = self.env_steps
@@ -392,7 +402,8 @@ class LearnerService:
             "env_step": self.env_steps, "updates": self.learner.updates,
             "policy_version": self.learner.updates, "lambda": float(self.lam),
             "env_steps_per_s": float(self.rates[0]), "updates_per_s": float(self.rates[1]),
-            "done": done, "inserted": dict(self.inserted)})
+            "done": done, "inserted": dict(self.inserted),
+            "starved_s": starved_seconds(self.waits)})
 
     def _finished_training(self) -> bool:
         cfg = self.ctx.cfg
@@ -447,10 +458,11 @@ class LearnerService:
                 self._finish(now - start)
                 return
             if not busy:
-                if self.finished_at is None:
-                    self.waits[wait_reason(self.learner.updates, self.target_updates(),
-                                           len(self.pending), self._insert_limit())] += IDLE_SLEEP_S
                 time.sleep(IDLE_SLEEP_S)
+                if self.finished_at is None:  # the seconds slept, however long the sleep was
+                    self.waits[wait_reason(self.learner.updates, self.target_updates(),
+                                           len(self.pending), self._insert_limit())] += \
+                        time.monotonic() - now
 
     def _waiting_for(self) -> str:
         """What the learner is waiting for, as a ' | ...' suffix of its status line."""
