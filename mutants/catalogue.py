@@ -251,6 +251,10 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
            ("services/learner/service.py",
             'return waits.get("data", 0.0) + waits.get("lambda", 0.0)',
             "return sum(waits.values())")),
+    mutant("priority-nice-only-within-its-group", "a service lowers its own nice but not its "
+           "autogroup's, so it keeps its share against the learner", ("tests/test_priority.py",),
+           ("common/priority.py", "            group.write(str(niceness))",
+            "            pass")),
     mutant("telemetry-close-drops-queued-rows", "close() leaves the queued rows unsent",
            ("tests/test_telemetry.py",),
            ("common/telemetry.py", """        try:

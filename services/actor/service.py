@@ -22,6 +22,7 @@ from common import builder
 from common.acting import EnvLoop, EvalResult, evaluate
 from common.bounds import actor_share
 from common.bus import AliveSet
+from common.priority import lower_priority
 from common.rate import UpdateRatio
 from common.scene import scene_logger
 from common.service import WAIT_NOTICE_S, ServiceContext, load_policy_state
@@ -136,7 +137,7 @@ class ActorService:
                                 self.ctx.cfg.cluster.actor_lead)
 
     def run(self) -> None:
-        os.nice(self.ctx.cfg.cluster.actor_niceness)
+        lower_priority(self.ctx.cfg.cluster.actor_niceness)
         try:
             self._run_train() if self.role == "train" else self._run_eval()
         finally:
