@@ -13,7 +13,7 @@ import pytest
 
 from common.config import ConfigError, preset
 from services.cluster.placement import (LEARNER_ALONE, SHARED, AdaptivePlacement, Placer,
-                                        cpu_sets, set_affinity)
+                                        cpu_sets, decision_line, set_affinity)
 
 
 @dataclass
@@ -143,6 +143,17 @@ def test_probe_order_cancels_a_linear_drift():
         now += 0.1
     r = probes(policy)[0]["env_steps_per_s"]
     assert abs(r[SHARED] - r[LEARNER_ALONE]) / r[SHARED] < 0.02
+
+
+def test_each_decision_is_said_in_one_line():
+    assert decision_line({"at_s": 20.0, "chose": LEARNER_ALONE, "learner_starved": 0.012}) == (
+        "placement: learner-alone, learner waiting 1% (the learner is the bottleneck: it stays "
+        "alone)")
+    assert "waiting 30% (the actors' CPUs starve it: probing shared)" in decision_line(
+        {"at_s": 20.0, "chose": "probe", "learner_starved": 0.3})
+    assert decision_line({"at_s": 34.0, "chose": SHARED, "env_steps_per_s": {
+        SHARED: 128.4, LEARNER_ALONE: 112.0}}) == (
+        "placement: shared (128 env/s; shared 128, learner-alone 112)")
 
 
 def test_cpu_sets():
