@@ -15,7 +15,7 @@ import os
 AUTOGROUP = "/proc/self/autogroup"
 
 
-def lower_priority(niceness: int, autogroup: str = AUTOGROUP) -> bool:
+def lower_priority(niceness: int) -> bool:
     """os.nice(`niceness`) for this process and, when it leads a session of its own (its
     autogroup holds no other session's processes), the same nice for its autogroup. True when
     the autogroup's nice was set."""
@@ -23,7 +23,7 @@ def lower_priority(niceness: int, autogroup: str = AUTOGROUP) -> bool:
     if not hasattr(os, "getsid") or os.getsid(0) != os.getpid():
         return False  # started in someone else's session: lowering the group would lower them
     try:
-        with open(autogroup, "w") as group:
+        with open(AUTOGROUP, "w") as group:
             group.write(str(niceness))
     except OSError:  # no autogroup support (another OS or kernel build): os.nice alone applies
         return False

@@ -10,7 +10,6 @@ version, and pauses while it is more than `cluster.actor_lead` steps ahead of th
 
 from __future__ import annotations
 
-import os
 import time
 import zlib
 from dataclasses import asdict

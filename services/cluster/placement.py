@@ -139,10 +139,11 @@ class AdaptivePlacement:
     def _checked(self, now: float, starved: float, reading: Reading) -> None:
         """A saturation check's verdict: keep learner-alone and check again, or probe."""
         saturated = starved <= self.starved_max
+        verdict = LEARNER_ALONE if saturated else "probe"
         last = self.decisions[-1] if self.decisions else {}
-        if "learner_starved" not in last or (last["learner_starved"] <= self.starved_max) != saturated:
-            self.decisions.append({"at_s": round(now, 1), "chose": LEARNER_ALONE if saturated
-                                   else "probe", "learner_starved": round(starved, 3)})
+        if "learner_starved" not in last or last["chose"] != verdict:  # one line per verdict
+            self.decisions.append({"at_s": round(now, 1), "chose": verdict,
+                                   "learner_starved": round(starved, 3)})
         self._window = None
         if saturated:
             self._hold_until = now
