@@ -246,6 +246,10 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
            "for starved, so shared is probed", ("tests/test_placement.py",),
            ("services/cluster/placement.py", "saturated = starved <= self.starved_max",
             "saturated = False")),
+    mutant("placement-probes-a-starved-shared-learner", "a learner that waits even with a core "
+           "shared is probed alone anyway", ("tests/test_placement.py",),
+           ("services/cluster/placement.py", 'verdict = "probe" if saturated else SHARED',
+            'verdict = "probe"')),
     mutant("placement-starved-by-boundary-waits", "the learner's progress counts its waits at "
            "evaluation and checkpoint steps as starved", ("tests/test_services.py",),
            ("services/learner/service.py",

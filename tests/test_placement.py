@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import pytest
@@ -70,33 +71,54 @@ def test_a_saturated_learner_stays_alone_and_shared_is_never_probed():
     assert run.updates > 0 and stretches(ran) == [SHARED, LEARNER_ALONE]  # shared until updates
     assert not probes(policy)
     [verdict] = policy.decisions  # one line for the verdict, not one per window
-    assert verdict["chose"] == LEARNER_ALONE and verdict["learner_starved"] <= policy.starved_max
+    assert (verdict["checked"], verdict["chose"]) == (LEARNER_ALONE, LEARNER_ALONE)
+    assert verdict["learner_starved"] <= policy.starved_max
 
 
-def test_a_starved_learner_probes_keeps_the_faster_and_probes_again():
-    """The learner alone waits for actors that make 140 steps/s on one CPU: the policy probes,
-    keeps shared (200/s) for hold_s, probes again, and once the learner alone is the faster
-    and saturated it stops probing."""
+def test_a_learner_starved_in_both_placements_runs_shared_and_nothing_is_probed():
+    """highway-v0: the actors make 120 steps/s on one CPU and 200 on two, and the learner,
+    faster than both, waits in either placement. Taking a core from the actors can only slow
+    the run, so the policy moves to shared and stays, with no probe's learner-alone windows."""
+    policy = AdaptivePlacement(warmup_s=1.0, window_s=3.0, settle_s=0.5)
+    run = SimulatedRun(produce={SHARED: 200.0, LEARNER_ALONE: 120.0},
+                       learn={SHARED: 300.0, LEARNER_ALONE: 400.0})
+    ran = drive(policy, run, until=300.0)
+    assert stretches(ran) == [SHARED, LEARNER_ALONE, SHARED] and not probes(policy)
+    assert ran.count(LEARNER_ALONE) * 0.25 <= 5.0  # warmup, one check window, one reading
+    assert [(d["checked"], d["chose"]) for d in policy.decisions] == [
+        (LEARNER_ALONE, SHARED), (SHARED, SHARED)]
+    assert all(d["learner_starved"] > 0.3 for d in policy.decisions)
+
+
+def test_checks_that_disagree_probe_keep_the_faster_and_probe_again():
+    """The learner alone waits for actors that make 140 steps/s on one CPU, while shared it is
+    the bottleneck at 200/s: the policy probes both, keeps shared for hold_s, probes again,
+    and once the learner alone is the faster and saturated it stops probing."""
     policy = AdaptivePlacement(warmup_s=2.0, window_s=4.0, settle_s=1.0, hold_s=60.0)
     run = SimulatedRun(produce={SHARED: 300.0, LEARNER_ALONE: 140.0},
                        learn={SHARED: 200.0, LEARNER_ALONE: 300.0})
     ran = drive(policy, run, until=40.0)
-    assert policy.decisions[0]["chose"] == "probe" and policy.decisions[0]["learner_starved"] > 0.4
+    alone, shared = policy.decisions[:2]
+    assert (alone["checked"], alone["chose"]) == (LEARNER_ALONE, SHARED)
+    assert alone["learner_starved"] > 0.4
+    assert (shared["checked"], shared["chose"]) == (SHARED, "probe")
+    assert shared["learner_starved"] <= policy.starved_max
     [decision] = probes(policy)
     assert decision["chose"] == SHARED
     assert decision["env_steps_per_s"][SHARED] == pytest.approx(200.0, rel=0.05)
     assert decision["env_steps_per_s"][LEARNER_ALONE] == pytest.approx(140.0, rel=0.05)
     assert ran[-1] == SHARED
-    # updates begin, the learner alone is found starved, then the probe ran shared,
-    # learner-alone twice, shared, each in one stretch
+    # updates begin, the learner alone is found starved, shared is checked, then the probe
+    # ran shared (on from the check), learner-alone twice, shared, each in one stretch
     assert stretches(ran) == [SHARED, LEARNER_ALONE, SHARED, LEARNER_ALONE, SHARED]
-    # the machine changes: the next probe, hold_s later, finds learner-alone faster and
-    # saturated, and no probe follows it
+    # the machine changes: the next check, hold_s later, finds the learner saturated shared,
+    # the probe finds learner-alone faster and saturated, and no probe follows it
     run.produce, run.learn = {SHARED: 300.0, LEARNER_ALONE: 300.0}, {SHARED: 150.0, LEARNER_ALONE: 200.0}
     ran = drive(policy, run, until=300.0, start=40.0)
     assert [d["chose"] for d in probes(policy)] == [SHARED, LEARNER_ALONE]
     assert probes(policy)[1]["at_s"] - probes(policy)[0]["at_s"] >= 60.0
-    assert policy.decisions[-1]["chose"] == LEARNER_ALONE and "learner_starved" in policy.decisions[-1]
+    last = policy.decisions[-1]
+    assert (last["checked"], last["chose"]) == (LEARNER_ALONE, LEARNER_ALONE)
     assert ran[-1] == LEARNER_ALONE and len(probes(policy)) == 2
 
 
@@ -107,10 +129,26 @@ def test_a_growing_actor_lead_is_not_taken_for_speed():
     policy = AdaptivePlacement(warmup_s=0.0, window_s=3.0, settle_s=0.5)
     run = SimulatedRun(produce={SHARED: 250.0, LEARNER_ALONE: 180.0},
                        learn={SHARED: 150.0, LEARNER_ALONE: 400.0})
-    drive(policy, run, until=25.0)
+    drive(policy, run, until=30.0)
     [decision] = probes(policy)
     assert decision["chose"] == LEARNER_ALONE
     assert decision["env_steps_per_s"][SHARED] == pytest.approx(150.0, rel=0.05)
+
+
+def probe_readings(policy: AdaptivePlacement, now: float, steps_per_s: Callable[[str, float, float], float],
+                   dt: float) -> None:
+    """Tick `policy` every `dt` s from `now` until its first probe decision; the run makes
+    steps_per_s(placement, seconds in it, now) env steps/s, one update each, and the learner waits
+    half the time alone and never shared (so checks disagree and both are probed)."""
+    steps = starved = 0.0
+    since_change, last = 0.0, None
+    while not probes(policy):
+        current = policy.tick(now, int(steps), int(steps), starved_s=starved)
+        since_change = 0.0 if current != last else since_change + dt
+        last = current
+        steps += steps_per_s(current, since_change, now) * dt
+        starved += dt / 2 if current == LEARNER_ALONE else 0.0
+        now += dt
 
 
 def test_adaptive_waits_for_updates_and_leaves_settling_time_out():
@@ -119,16 +157,10 @@ def test_adaptive_waits_for_updates_and_leaves_settling_time_out():
         assert policy.tick(float(t), env_steps=100 * t, updates=0) == SHARED
     assert policy.tick(10.0, 1000, 1) == LEARNER_ALONE and policy._window is None
     assert policy.tick(12.0, 1200, 200) == LEARNER_ALONE and policy._window is None  # warming up
-    # the learner waits half the time, so both are probed; learner-alone's first second
-    # (settling) is a stall: it must not count against it
-    steps, now = 1300.0, 13.0
-    since_change, last = 0.0, None
-    while not probes(policy):
-        current = policy.tick(now, int(steps), int(steps) - 1000, starved_s=now / 2)
-        since_change = 0.0 if current != last else since_change + 0.25
-        last = current
-        steps += 0.0 if current == LEARNER_ALONE and since_change < 1.0 else 100.0 * 0.25
-        now += 0.25
+    # learner-alone's first second after each change (settling) is a stall: it must not
+    # count against it
+    probe_readings(policy, 13.0, lambda p, since, now: 0.0 if p == LEARNER_ALONE and since < 1.0
+                   else 100.0, dt=0.25)
     assert probes(policy)[0]["env_steps_per_s"][LEARNER_ALONE] == pytest.approx(100.0, rel=0.1)
 
 
@@ -136,21 +168,24 @@ def test_probe_order_cancels_a_linear_drift():
     """Both placements equally fast while the machine slows down steadily: ABBA measures them
     (almost) alike, where AB would favour the first."""
     policy = AdaptivePlacement(warmup_s=0.0, window_s=4.0, settle_s=0.0)
-    now, steps = 0.0, 0.0
-    while not probes(policy):
-        policy.tick(now, int(steps), updates=int(steps), starved_s=now / 2)
-        steps += (300.0 - 5.0 * now) * 0.1
-        now += 0.1
+    policy.tick(0.0, 0, 1)  # updates begin
+    probe_readings(policy, 0.1, lambda p, since, now: 300.0 - 5.0 * now, dt=0.1)
     r = probes(policy)[0]["env_steps_per_s"]
     assert abs(r[SHARED] - r[LEARNER_ALONE]) / r[SHARED] < 0.02
 
 
 def test_each_decision_is_said_in_one_line():
-    assert decision_line({"at_s": 20.0, "chose": LEARNER_ALONE, "learner_starved": 0.012}) == (
+    assert decision_line({"at_s": 20.0, "checked": LEARNER_ALONE, "chose": LEARNER_ALONE,
+                          "learner_starved": 0.012}) == (
         "placement: learner-alone, learner waiting 1% (the learner is the bottleneck: it stays "
         "alone)")
-    assert "waiting 30% (the actors' CPUs starve it: probing shared)" in decision_line(
-        {"at_s": 20.0, "chose": "probe", "learner_starved": 0.3})
+    assert decision_line({"at_s": 20.0, "checked": LEARNER_ALONE, "chose": SHARED,
+                          "learner_starved": 0.3}) == (
+        "placement: learner-alone, learner waiting 30% (the actors' one CPU starves it: shared)")
+    assert "shared, learner waiting 25% (the actors are the bottleneck: it stays shared)" in \
+        decision_line({"at_s": 24.0, "checked": SHARED, "chose": SHARED, "learner_starved": 0.25})
+    assert "shared, learner waiting 2% (the learner is the bottleneck here too: probing both)" in \
+        decision_line({"at_s": 24.0, "checked": SHARED, "chose": "probe", "learner_starved": 0.02})
     assert decision_line({"at_s": 34.0, "chose": SHARED, "env_steps_per_s": {
         SHARED: 128.4, LEARNER_ALONE: 112.0}}) == (
         "placement: shared (128 env/s; shared 128, learner-alone 112)")

@@ -12,17 +12,23 @@ one core, and the learner alone waited for data 26% of the time (no faster than 
 
 `cluster.placement=adaptive` (the default) therefore measures. Before the first update the
 actors fill the replay on every CPU (shared). As updates begin it puts the learner alone, and
-reads there how much of each `window_s` the learner spent waiting for data or lambda_t
-(`starved_s`, from its progress). A learner that waits at most `starved_max` of the time has
-its core to itself and uses all of it, so no placement can update faster: it stays, and reads
-again. A learner that waits longer is starved by the actors' CPUs, and only then are both
-placements probed, each for `window_s`, in the order shared, learner-alone, learner-alone,
-shared (a linear drift in the machine's speed cancels out); the faster is kept for `hold_s`.
-Every decision is kept for the run's summary.
+checks each `window_s` how much of it the learner spent waiting for data or lambda_t
+(`starved_s`, from its progress):
+- learner-alone, waiting at most `starved_max`: the learner has a core to itself and uses all
+  of it, so no placement can update faster: it stays;
+- learner-alone, waiting longer: the actors' one CPU starves it: shared;
+- shared, waiting longer than `starved_max`: the learner is not the bottleneck even with a core
+  shared, so taking a core from the actors for it can only slow the run: it stays;
+- shared, waiting at most `starved_max`: the learner is the bottleneck here and the actors
+  are alone: both placements are probed, each for `window_s`, in the order shared,
+  learner-alone, learner-alone, shared (a linear drift in the machine's speed cancels out);
+  the faster is kept for `hold_s`, then checked again.
+Every decision is kept for the run's summary, one per verdict (not one per window).
 
-Probing only a starved learner matters on the fast env: there every probe of shared cost its
-windows at 120-160 env steps/s against 170-206 alone, and a 5,000-step bench run spent half
-its training in probes and warm-up shared.
+Probing only when the checks disagree matters: on the fast env every probe of shared cost its
+windows at 120-160 env steps/s against 170-206 alone, and on highway-v0, where the learner
+waits in both placements, the probe's learner-alone windows ran 106 env steps/s against 136
+shared: 6% of a 5,000-step bench run.
 
 A window's speed is the lesser of its env steps/s and its updates/s over `updates_per_step`:
 actors may run up to `cluster.actor_lead` steps ahead of the learner, so while that lead
@@ -76,7 +82,7 @@ Reading = tuple[float, int, int, float]  # (time, env steps, updates, learner st
 @dataclass
 class Window:
     """One window: `placement` from `opens_at` on (after settling), counted from the first
-    reading at or after it. `check`: a saturation check of learner-alone, not a probe."""
+    reading at or after it. `check`: a check of the learner's waits there, not a probe."""
 
     placement: str
     opens_at: float
@@ -90,11 +96,11 @@ class AdaptivePlacement:
     placement to run now. Pure: the caller applies it."""
 
     updates_per_step: float = 1.0
-    warmup_s: float = 5.0
+    warmup_s: float = 1.0
     window_s: float = 3.0
     settle_s: float = 0.5
     hold_s: float = 60.0
-    starved_max: float = 0.05  # a learner waiting longer than this in learner-alone is starved
+    starved_max: float = 0.05  # a learner waiting longer than this share of a window is starved
     current: str = SHARED
     decisions: list[dict[str, Any]] = field(default_factory=list)
     _probe: list[tuple[str, float]] = field(default_factory=list)  # (placement, rate) measured
@@ -113,10 +119,7 @@ class AdaptivePlacement:
         w = self._window
         if w is None:
             if now >= self._hold_until:
-                if self.current == LEARNER_ALONE:
-                    self._window = Window(LEARNER_ALONE, now, reading, check=True)
-                else:
-                    self._open(reading, PROBE_ORDER[0])
+                self._window = Window(self.current, now, reading, check=True)
         elif w.start is None:
             if now >= w.opens_at:
                 w.start = reading
@@ -137,18 +140,23 @@ class AdaptivePlacement:
         return min(end[1] - start[1], (end[2] - start[2]) / self.updates_per_step) / seconds
 
     def _checked(self, now: float, starved: float, reading: Reading) -> None:
-        """A saturation check's verdict: keep learner-alone and check again, or probe."""
+        """A check's verdict (see the module docstring): stay and check again, move to shared
+        and check there, or probe both."""
         saturated = starved <= self.starved_max
-        verdict = LEARNER_ALONE if saturated else "probe"
-        last = self.decisions[-1] if self.decisions else {}
-        if "learner_starved" not in last or last["chose"] != verdict:  # one line per verdict
-            self.decisions.append({"at_s": round(now, 1), "chose": verdict,
-                                   "learner_starved": round(starved, 3)})
-        self._window = None
-        if saturated:
-            self._hold_until = now
+        if self.current == LEARNER_ALONE:
+            verdict = LEARNER_ALONE if saturated else SHARED
         else:
+            verdict = "probe" if saturated else SHARED
+        last = self.decisions[-1] if self.decisions else {}
+        if last.get("checked") != self.current or last["chose"] != verdict:  # one per verdict
+            self.decisions.append({"at_s": round(now, 1), "checked": self.current,
+                                   "chose": verdict, "learner_starved": round(starved, 3)})
+        self._window = None
+        if verdict == "probe":
             self._open(reading, PROBE_ORDER[0])
+        else:
+            self._hold_until = now + (self.settle_s if verdict != self.current else 0.0)
+            self.current = verdict
 
     def _open(self, reading: Reading, placement: str) -> None:
         """Start a probe window; a change of placement first settles for `settle_s`."""
@@ -168,12 +176,19 @@ class AdaptivePlacement:
         self._hold_until = now + self.hold_s
 
 
+VERDICTS = {
+    (LEARNER_ALONE, LEARNER_ALONE): "the learner is the bottleneck: it stays alone",
+    (LEARNER_ALONE, SHARED): "the actors' one CPU starves it: shared",
+    (SHARED, SHARED): "the actors are the bottleneck: it stays shared",
+    (SHARED, "probe"): "the learner is the bottleneck here too: probing both",
+}
+
+
 def decision_line(d: Mapping[str, Any]) -> str:
     """One line for the launcher's output on a decision of AdaptivePlacement."""
     if "learner_starved" in d:
-        verdict = ("the learner is the bottleneck: it stays alone" if d["chose"] == LEARNER_ALONE
-                   else "the actors' CPUs starve it: probing shared")
-        return f"placement: learner-alone, learner waiting {d['learner_starved']:.0%} ({verdict})"
+        return (f"placement: {d['checked']}, learner waiting {d['learner_starved']:.0%} "
+                f"({VERDICTS[d['checked'], d['chose']]})")
     rates = d["env_steps_per_s"]
     return (f"placement: {d['chose']} ({rates[d['chose']]:.0f} env/s; shared "
             f"{rates[SHARED]:.0f}, learner-alone {rates[LEARNER_ALONE]:.0f})")
