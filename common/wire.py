@@ -200,9 +200,10 @@ class Schemas:
             "sender": str, "env_step": int, "updates": int, "policy_version": int, "lambda": NUMBER,
             "updates_per_s": NUMBER, "env_steps_per_s": NUMBER, "done": bool,
             "inserted": dict,  # inserted: transitions taken into replay, per actor id
-            "starved_s": NUMBER},  # seconds the learner waited for data or lambda_t in training
+            "starved_s": NUMBER,  # seconds the learner waited for data or lambda_t in training
+            "held_s": NUMBER},  # and those it was held at an evaluation or checkpoint step
             ranges={"env_step": step, "updates": count, "policy_version": count, "lambda": lam,
-                    "starved_s": count})
+                    "starved_s": count, "held_s": count})
         self.eval = Schema("bagsac.eval", 1, {
             "sender": str, "env_step": int, "mean_return": NUMBER, "std_return": NUMBER,
             "collision_rate": NUMBER, "mean_speed": NUMBER, "mean_length": NUMBER,

@@ -237,8 +237,8 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
     mutant("placement-counts-env-steps-only", "a probe window counts env steps, not the lesser "
            "of env steps and updates", ("tests/test_placement.py",),
            ("services/cluster/placement.py",
-            "return min(end[1] - start[1], (end[2] - start[2]) / self.updates_per_step) / seconds",
-            "return (end[1] - start[1]) / seconds")),
+            "return (min(end[1] - start[1], (end[2] - start[2]) / self.updates_per_step)",
+            "return ((end[1] - start[1])")),
     mutant("placement-no-warmup", "the first probe starts as updates begin", ("tests/test_placement.py",),
            ("services/cluster/placement.py", "self._hold_until = now + self.warmup_s",
             "self._hold_until = now")),
@@ -250,11 +250,18 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
            "shared is probed alone anyway", ("tests/test_placement.py",),
            ("services/cluster/placement.py", 'verdict = "probe" if saturated else SHARED',
             'verdict = "probe"')),
+    mutant("placement-counts-held-time", "a window counts the time the learner was held at an "
+           "evaluation or checkpoint step, which reads as never waiting", ("tests/test_placement.py",),
+           ("services/cluster/placement.py", "return end[0] - start[0] - (end[4] - start[4])",
+            "return end[0] - start[0]")),
     mutant("placement-starved-by-boundary-waits", "the learner's progress counts its waits at "
            "evaluation and checkpoint steps as starved", ("tests/test_services.py",),
            ("services/learner/service.py",
-            'return waits.get("data", 0.0) + waits.get("lambda", 0.0)',
-            "return sum(waits.values())")),
+            'return {"starved_s": waits.get("data", 0.0) + waits.get("lambda", 0.0),',
+            'return {"starved_s": sum(waits.values()),')),
+    mutant("placement-held-time-not-sent", "the learner's progress says it is never held",
+           ("tests/test_services.py",),
+           ("services/learner/service.py", '"held_s": waits.get("boundary", 0.0)}', '"held_s": 0.0}')),
     mutant("priority-nice-only-within-its-group", "a service lowers its own nice but not its "
            "autogroup's, so it keeps its share against the learner", ("tests/test_priority.py",),
            ("common/priority.py", "            group.write(str(niceness))",

@@ -26,11 +26,18 @@ class SimulatedRun:
     produce: dict[str, float]
     learn: dict[str, float]
     lead: float = 256.0
+    holds: tuple[tuple[float, float], ...] = ()  # (from, to): held at an evaluation step
+    clock: float = 0.0
     env_steps: float = 0.0
     updates: float = 0.0
     starved_s: float = 0.0
+    held_s: float = 0.0
 
     def advance(self, placement: str, dt: float) -> None:
+        self.clock += dt
+        if any(start < self.clock <= end for start, end in self.holds):
+            self.held_s += dt  # nothing moves, in any placement
+            return
         room = max(self.lead - (self.env_steps - self.updates), 0.0)
         self.env_steps += min(self.produce[placement] * dt, room + self.learn[placement] * dt)
         can = self.learn[placement] * dt
@@ -45,7 +52,8 @@ def drive(policy: AdaptivePlacement, run: SimulatedRun, until: float, start: flo
     it ran, one per reading."""
     ran, now = [], start
     while now < until:
-        current = policy.tick(now, int(run.env_steps), int(run.updates), run.starved_s)
+        current = policy.tick(now, int(run.env_steps), int(run.updates), run.starved_s,
+                              run.held_s)
         ran.append(current)
         run.advance(current, dt)
         now += dt
@@ -87,6 +95,21 @@ def test_a_learner_starved_in_both_placements_runs_shared_and_nothing_is_probed(
     assert ran.count(LEARNER_ALONE) * 0.25 <= 5.0  # warmup, one check window, one reading
     assert [(d["checked"], d["chose"]) for d in policy.decisions] == [
         (LEARNER_ALONE, SHARED), (SHARED, SHARED)]
+    assert all(d["learner_starved"] > 0.3 for d in policy.decisions)
+
+
+def test_time_held_at_an_evaluation_step_is_not_taken_for_a_saturated_learner():
+    """highway-v0 shared, the learner waiting a third of the time, is held for 8 s at an
+    evaluation step and 8 s at a checkpoint: nothing moves and it waits for neither data nor
+    lambda_t then. Counted in wall time those windows read as a learner that never waits, and
+    would start a probe's learner-alone windows at 120 env steps/s."""
+    policy = AdaptivePlacement(warmup_s=1.0, window_s=3.0, settle_s=0.5, hold_s=60.0)
+    run = SimulatedRun(produce={SHARED: 200.0, LEARNER_ALONE: 120.0},
+                       learn={SHARED: 300.0, LEARNER_ALONE: 400.0},
+                       holds=((30.0, 38.0), (80.25, 88.25)))
+    ran = drive(policy, run, until=150.0)
+    assert run.held_s == pytest.approx(16.0) and not probes(policy)
+    assert stretches(ran) == [SHARED, LEARNER_ALONE, SHARED]
     assert all(d["learner_starved"] > 0.3 for d in policy.decisions)
 
 

@@ -18,7 +18,7 @@ from common.service import load_policy_state, policy_arrays, weight_shapes
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
 from services.ensemble.service import LOST_AFTER_S, lost_rows, missed_rows, score_rows
 from services.learner.service import (FINAL_EVAL_TIMEOUT_S, insert_room, lambda_too_old,
-                                      policy_lag, run_over, starved_seconds, take_rows,
+                                      policy_lag, placement_waits, run_over, take_rows,
                                       wait_reason)
 
 
@@ -74,9 +74,11 @@ def test_a_waiting_learner_says_what_it_waits_for():
     assert wait_reason(updates=12, target=12, pending_rows=0, insert_room_now=5) == "data"
 
 
-def test_the_placement_reads_only_data_and_lambda_waits_as_starved():
-    assert starved_seconds({"data": 1.5, "lambda": 0.25, "boundary": 4.0}) == 1.75
-    assert starved_seconds({"boundary": 4.0}) == 0.0
+def test_the_placement_reads_data_and_lambda_waits_as_starved_and_boundary_waits_as_held():
+    assert placement_waits({"data": 1.5, "lambda": 0.25, "boundary": 4.0}) == {
+        "starved_s": 1.75, "held_s": 4.0}
+    assert placement_waits({"boundary": 4.0}) == {"starved_s": 0.0, "held_s": 4.0}
+    assert placement_waits({}) == {"starved_s": 0.0, "held_s": 0.0}
 
 
 def test_the_run_ends_with_the_last_eval_or_after_the_final_eval_timeout():

@@ -68,7 +68,8 @@ def test_every_schema_round_trips(schemas):
                        "u_hi": None, "calibrated": False}, {}),  # an ensemble that just joined
         (schemas.progress, {"sender": "l", "env_step": 1, "updates": 0, "policy_version": 0,
                             "lambda": 0.5, "updates_per_s": 0.0, "env_steps_per_s": 1.0,
-                            "done": False, "inserted": {"actor-0": 1}, "starved_s": 0.5}, {}),
+                            "done": False, "inserted": {"actor-0": 1}, "starved_s": 0.5,
+                            "held_s": 0.0}, {}),
         (schemas.episode, {"sender": "a", "env_step": 3, "episode_return": 1.5, "length": 3,
                            "crashed": True, "mean_speed": 20.0, "mean_abs_jerk": 1.0,
                            "policy_version": 0}, {}),
@@ -148,7 +149,7 @@ def test_non_finite_scalars_and_bad_maps_are_rejected(schemas):
             wire.decode(wire.encode(schemas.lam, {**good, **bad}, {}), schemas.lam)
     progress = {"sender": "l", "env_step": 1, "updates": 0, "policy_version": 0, "lambda": 0.5,
                 "updates_per_s": 0.0, "env_steps_per_s": 1.0, "done": False,
-                "inserted": {"actor-0": "many"}, "starved_s": 0.0}
+                "inserted": {"actor-0": "many"}, "starved_s": 0.0, "held_s": 0.0}
     with pytest.raises(wire.WireError, match="map of names to integers"):
         wire.decode(wire.encode(schemas.progress, progress, {}), schemas.progress)
 

@@ -13,7 +13,10 @@ one core, and the learner alone waited for data 26% of the time (no faster than 
 `cluster.placement=adaptive` (the default) therefore measures. Before the first update the
 actors fill the replay on every CPU (shared). As updates begin it puts the learner alone, and
 checks each `window_s` how much of it the learner spent waiting for data or lambda_t
-(`starved_s`, from its progress):
+(`starved_s`, from its progress). A window counts only the time the learner was not held
+at an evaluation or checkpoint step (`held_s`): held, nothing moves in any placement, and a
+window spent held would read as a learner that never waited, so it runs on until `window_s`
+of it was not held:
 - learner-alone, waiting at most `starved_max`: the learner has a core to itself and uses all
   of it, so no placement can update faster: it stays;
 - learner-alone, waiting longer: the actors' one CPU starves it: shared;
@@ -76,13 +79,14 @@ def set_affinity(pid: int, cpus: set[int]) -> bool:
     return True
 
 
-Reading = tuple[float, int, int, float]  # (time, env steps, updates, learner starved s)
+Reading = tuple[float, int, int, float, float]  # (time, env steps, updates, starved s, held s)
 
 
 @dataclass
 class Window:
     """One window: `placement` from `opens_at` on (after settling), counted from the first
-    reading at or after it. `check`: a check of the learner's waits there, not a probe."""
+    reading at or after it, `window_s` of time not held long. `check`: a check of the
+    learner's waits there, not a probe."""
 
     placement: str
     opens_at: float
@@ -107,10 +111,12 @@ class AdaptivePlacement:
     _window: Window | None = None
     _hold_until: float | None = None  # None: waiting for updates to begin
 
-    def tick(self, now: float, env_steps: int, updates: int, starved_s: float = 0.0) -> str:
+    def tick(self, now: float, env_steps: int, updates: int, starved_s: float = 0.0,
+             held_s: float = 0.0) -> str:
         """The placement to run from `now` on; `starved_s`: the seconds the learner has waited
-        for data or lambda_t so far."""
-        reading = (now, env_steps, updates, starved_s)
+        for data or lambda_t so far, `held_s`: those it was held at an evaluation or checkpoint
+        step."""
+        reading = (now, env_steps, updates, starved_s, held_s)
         if self._hold_until is None:  # waiting for updates to begin
             if updates > 0:
                 self._hold_until = now + self.warmup_s
@@ -123,9 +129,10 @@ class AdaptivePlacement:
         elif w.start is None:
             if now >= w.opens_at:
                 w.start = reading
-        elif now - w.start[0] >= self.window_s:
+        elif self.unheld_s(w.start, reading) >= self.window_s:
             if w.check:
-                self._checked(now, (starved_s - w.start[3]) / (now - w.start[0]), reading)
+                self._checked(now, (starved_s - w.start[3]) / self.unheld_s(w.start, reading),
+                              reading)
             else:
                 self._probe.append((w.placement, self.speed(w.start, reading)))
                 if len(self._probe) < len(PROBE_ORDER):
@@ -134,10 +141,16 @@ class AdaptivePlacement:
                     self._decide(now)
         return self.current
 
+    @staticmethod
+    def unheld_s(start: Reading, end: Reading) -> float:
+        """The seconds between two readings that the learner was not held."""
+        return end[0] - start[0] - (end[4] - start[4])
+
     def speed(self, start: Reading, end: Reading) -> float:
-        """Env steps/s the run sustained between two readings (see the module docstring)."""
-        seconds = end[0] - start[0]
-        return min(end[1] - start[1], (end[2] - start[2]) / self.updates_per_step) / seconds
+        """Env steps/s the run sustained between two readings while not held (see the module
+        docstring)."""
+        return (min(end[1] - start[1], (end[2] - start[2]) / self.updates_per_step)
+                / self.unheld_s(start, end))
 
     def _checked(self, now: float, starved: float, reading: Reading) -> None:
         """A check's verdict (see the module docstring): stay and check again, move to shared
@@ -233,7 +246,7 @@ class Placer:
         now = time.monotonic() - self.started
         before = len(self.policy.decisions)
         chosen = self.policy.tick(now, int(p.get("env_step", 0)), int(p.get("updates", 0)),
-                                  float(p.get("starved_s", 0.0)))
+                                  float(p.get("starved_s", 0.0)), float(p.get("held_s", 0.0)))
         if len(self.policy.decisions) > before:
             self.say(decision_line(self.policy.decisions[-1]))
         return chosen

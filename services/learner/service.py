@@ -98,11 +98,12 @@ def wait_reason(updates: int, target: int, pending_rows: int, insert_room_now: i
     return "data"
 
 
-def starved_seconds(waits: Mapping[str, float]) -> float:
-    """The seconds of `waits` the learner spent for want of data or lambda_t: what the
-    launcher's placement reads as starved (an evaluation or checkpoint step holds it in any
-    placement)."""
-    return waits.get("data", 0.0) + waits.get("lambda", 0.0)
+def placement_waits(waits: Mapping[str, float]) -> dict[str, float]:
+    """What the launcher's placement reads of the learner's `waits`: the seconds it waited for
+    want of data or lambda_t (`starved_s`), and those it was held at an evaluation or
+    checkpoint step (`held_s`), which hold it in any placement."""
+    return {"starved_s": waits.get("data", 0.0) + waits.get("lambda", 0.0),
+            "held_s": waits.get("boundary", 0.0)}
 
 
 def run_over(finished_at: float | None, now: float, last_eval_step: int, final_eval_step: int,
@@ -403,7 +404,7 @@ class LearnerService:
             "policy_version": self.learner.updates, "lambda": float(self.lam),
             "env_steps_per_s": float(self.rates[0]), "updates_per_s": float(self.rates[1]),
             "done": done, "inserted": dict(self.inserted),
-            "starved_s": starved_seconds(self.waits)})
+            **placement_waits(self.waits)})
 
     def _finished_training(self) -> bool:
         cfg = self.ctx.cfg
