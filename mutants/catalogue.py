@@ -254,6 +254,9 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
            "evaluation or checkpoint step, which reads as never waiting", ("tests/test_placement.py",),
            ("services/cluster/placement.py", "return end[0] - start[0] - (end[4] - start[4])",
             "return end[0] - start[0]")),
+    mutant("placement-probes-on-one-saturated-window", "one saturated shared window starts a "
+           "probe, so a catch-up after a hold does", ("tests/test_placement.py",),
+           ("services/cluster/placement.py", "confirm: int = 2", "confirm: int = 1")),
     mutant("placement-starved-by-boundary-waits", "the learner's progress counts its waits at "
            "evaluation and checkpoint steps as starved", ("tests/test_services.py",),
            ("services/learner/service.py",

@@ -28,6 +28,7 @@ class SimulatedRun:
     lead: float = 256.0
     holds: tuple[tuple[float, float], ...] = ()  # (from, to): held at an evaluation step
     clock: float = 0.0
+    held_rows: float = 0.0  # made while held, up to `lead`: they arrive as the hold ends
     env_steps: float = 0.0
     updates: float = 0.0
     starved_s: float = 0.0
@@ -36,8 +37,10 @@ class SimulatedRun:
     def advance(self, placement: str, dt: float) -> None:
         self.clock += dt
         if any(start < self.clock <= end for start, end in self.holds):
-            self.held_s += dt  # nothing moves, in any placement
+            self.held_s += dt  # the learner does nothing, in any placement
+            self.held_rows = min(self.held_rows + self.produce[placement] * dt, self.lead)
             return
+        self.env_steps, self.held_rows = self.env_steps + self.held_rows, 0.0
         room = max(self.lead - (self.env_steps - self.updates), 0.0)
         self.env_steps += min(self.produce[placement] * dt, room + self.learn[placement] * dt)
         can = self.learn[placement] * dt
@@ -100,12 +103,13 @@ def test_a_learner_starved_in_both_placements_runs_shared_and_nothing_is_probed(
 
 def test_time_held_at_an_evaluation_step_is_not_taken_for_a_saturated_learner():
     """highway-v0 shared, the learner waiting a third of the time, is held for 8 s at an
-    evaluation step and 8 s at a checkpoint: nothing moves and it waits for neither data nor
-    lambda_t then. Counted in wall time those windows read as a learner that never waits, and
-    would start a probe's learner-alone windows at 120 env steps/s."""
+    evaluation step and 8 s at a checkpoint: it waits for neither data nor lambda_t then, and
+    as each hold ends the 512 rows the actors made meanwhile arrive at once and keep it busy
+    for 5 s. Counted in wall time, or through the backlog, those windows read as a learner
+    that never waits, and would start a probe's learner-alone windows at 120 env steps/s."""
     policy = AdaptivePlacement(warmup_s=1.0, window_s=3.0, settle_s=0.5, hold_s=60.0)
     run = SimulatedRun(produce={SHARED: 200.0, LEARNER_ALONE: 120.0},
-                       learn={SHARED: 300.0, LEARNER_ALONE: 400.0},
+                       learn={SHARED: 300.0, LEARNER_ALONE: 400.0}, lead=512.0,
                        holds=((30.0, 38.0), (80.25, 88.25)))
     ran = drive(policy, run, until=150.0)
     assert run.held_s == pytest.approx(16.0) and not probes(policy)

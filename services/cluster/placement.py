@@ -16,7 +16,10 @@ checks each `window_s` how much of it the learner spent waiting for data or lamb
 (`starved_s`, from its progress). A window counts only the time the learner was not held
 at an evaluation or checkpoint step (`held_s`): held, nothing moves in any placement, and a
 window spent held would read as a learner that never waited, so it runs on until `window_s`
-of it was not held:
+of it was not held. The rows the actors made while it was held then arrive at once, and the
+learner, busy with them for a few seconds in any placement, reads as the bottleneck: so a
+learner shared must be found saturated in `confirm` windows in a row before a probe. The
+verdicts:
 - learner-alone, waiting at most `starved_max`: the learner has a core to itself and uses all
   of it, so no placement can update faster: it stays;
 - learner-alone, waiting longer: the actors' one CPU starves it: shared;
@@ -105,11 +108,13 @@ class AdaptivePlacement:
     settle_s: float = 0.5
     hold_s: float = 60.0
     starved_max: float = 0.05  # a learner waiting longer than this share of a window is starved
+    confirm: int = 2  # saturated shared windows in a row that start a probe
     current: str = SHARED
     decisions: list[dict[str, Any]] = field(default_factory=list)
     _probe: list[tuple[str, float]] = field(default_factory=list)  # (placement, rate) measured
     _window: Window | None = None
     _hold_until: float | None = None  # None: waiting for updates to begin
+    _saturated_shared: int = 0  # saturated shared check windows in a row
 
     def tick(self, now: float, env_steps: int, updates: int, starved_s: float = 0.0,
              held_s: float = 0.0) -> str:
@@ -156,8 +161,13 @@ class AdaptivePlacement:
         """A check's verdict (see the module docstring): stay and check again, move to shared
         and check there, or probe both."""
         saturated = starved <= self.starved_max
+        shared_saturated = saturated and self.current == SHARED
+        self._saturated_shared = self._saturated_shared + 1 if shared_saturated else 0
         if self.current == LEARNER_ALONE:
             verdict = LEARNER_ALONE if saturated else SHARED
+        elif saturated and self._saturated_shared < self.confirm:
+            self._window = Window(SHARED, now, reading, check=True)  # once more, to confirm
+            return
         else:
             verdict = "probe" if saturated else SHARED
         last = self.decisions[-1] if self.decisions else {}
@@ -166,6 +176,7 @@ class AdaptivePlacement:
                                    "chose": verdict, "learner_starved": round(starved, 3)})
         self._window = None
         if verdict == "probe":
+            self._saturated_shared = 0
             self._open(reading, PROBE_ORDER[0])
         else:
             self._hold_until = now + (self.settle_s if verdict != self.current else 0.0)
