@@ -21,7 +21,8 @@ from services.cluster.placement import (LEARNER_ALONE, SHARED, AdaptivePlacement
 class SimulatedRun:
     """A run's counters under placements: the actors produce env steps at produce[p] (paused
     while `lead` steps ahead of the learner), the learner updates at most learn[p] a second
-    and counts the time it had nothing to update as starved."""
+    and counts the time it had nothing to update as starved; through each of `holds` it does
+    nothing and counts the time as held."""
 
     produce: dict[str, float]
     learn: dict[str, float]
@@ -105,8 +106,9 @@ def test_time_held_at_an_evaluation_step_is_not_taken_for_a_saturated_learner():
     """highway-v0 shared, the learner waiting a third of the time, is held for 8 s at an
     evaluation step and 8 s at a checkpoint: it waits for neither data nor lambda_t then, and
     as each hold ends the 512 rows the actors made meanwhile arrive at once and keep it busy
-    for 5 s. Counted in wall time, or through the backlog, those windows read as a learner
-    that never waits, and would start a probe's learner-alone windows at 120 env steps/s."""
+    for 5 s. Counted in wall time the held windows read as a learner that never waits, and so
+    does the first window of each catch-up: either would start a probe's learner-alone
+    windows at 120 env steps/s."""
     policy = AdaptivePlacement(warmup_s=1.0, window_s=3.0, settle_s=0.5, hold_s=60.0)
     run = SimulatedRun(produce={SHARED: 200.0, LEARNER_ALONE: 120.0},
                        learn={SHARED: 300.0, LEARNER_ALONE: 400.0}, lead=512.0,

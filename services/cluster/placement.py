@@ -88,7 +88,7 @@ Reading = tuple[float, int, int, float, float]  # (time, env steps, updates, sta
 @dataclass
 class Window:
     """One window: `placement` from `opens_at` on (after settling), counted from the first
-    reading at or after it, `window_s` of time not held long. `check`: a check of the
+    reading at or after it until `window_s` of it was not held. `check`: a check of the
     learner's waits there, not a probe."""
 
     placement: str
