@@ -26,8 +26,7 @@ CHILD = ("import json, os; from common.priority import lower_priority; "
 def run_child(new_session: bool) -> tuple[bool, int, str]:
     out = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True,
                          check=True, start_new_session=new_session, timeout=60)
-    lowered, nice, group = json.loads(out.stdout)
-    return lowered, nice, group
+    return tuple(json.loads(out.stdout))
 
 
 @pytest.mark.skipif(not AUTOGROUP_ENABLED.exists() or AUTOGROUP_ENABLED.read_text().strip() != "1",
