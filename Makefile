@@ -52,13 +52,13 @@ mutants: install
 # The local cluster: router + learner + ensemble + ACTORS actors + eval actor, followed to the
 # end of the run, e.g. `make up ACTORS=3 METHOD=gsac LEVEL=severe STEPS=50000`.
 up: install
-	$(PY) -m services.cluster up $(START_FLAGS) $(if $(RESUME),,--actors $(ACTORS)) $(ARGS)
+	$(PY) -m services.launcher up $(START_FLAGS) $(if $(RESUME),,--actors $(ACTORS)) $(ARGS)
 
 down:
-	$(PY) -m services.cluster down
+	$(PY) -m services.launcher down
 
 status:
-	$(PY) -m services.cluster status
+	$(PY) -m services.launcher status
 
 # Open the current (or RUN=<id>) run's recording: all its .rrd files as one recording.
 view:
@@ -95,7 +95,7 @@ bench: install
 # e.g. `make certs ACTORS=4 HOSTS="trainer.lan 10.0.0.5"`.
 HOSTS ?=
 certs: install
-	$(PY) -m services.pki --out certs --actors $(ACTORS) $(addprefix --host ,$(HOSTS))
+	$(PY) -m common.security.pki --out certs --actors $(ACTORS) $(addprefix --host ,$(HOSTS))
 
 clean:
 	rm -rf runs bench-results .pytest_cache

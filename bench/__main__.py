@@ -30,7 +30,7 @@ import time
 from bench import checkpoint, costs, replay, sim, throughput, update
 from bench.throughput import OUT, Setting
 from common.config import UPDATE_MODES
-from common.procstat import usable_cpus
+from common.run.procstat import usable_cpus
 
 ENVS = ("highway-v0", "highway-fast-v0")
 

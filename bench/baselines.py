@@ -9,8 +9,8 @@ import argparse
 
 import numpy as np
 
-from common import builder
-from common.acting import evaluate
+from common.run import builder
+from common.run.acting import evaluate
 from common.config import preset
 
 

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common import builder, checkpoint
+from common.run import builder
+from common.run import checkpoint
 from common.config import preset
 
 

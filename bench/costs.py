@@ -13,13 +13,13 @@ import time
 import numpy as np
 import torch
 
-from common.acting import ActingPolicy, EnvLoop
-from common.builder import make_training_learner
+from common.run.acting import ActingPolicy, EnvLoop
+from common.run.builder import make_training_learner
 from common.config import RunConfig
-from common.ensemble import DisagreementEnsemble
-from common.gsac import to_tensors, transition_columns
-from common.pomdp import PomdpEnv
-from common.replay import ReplayBuffer
+from common.algo.ensemble import DisagreementEnsemble
+from common.algo.gsac import to_tensors, transition_columns
+from common.env.pomdp import PomdpEnv
+from common.algo.replay import ReplayBuffer
 
 
 def _seconds_each(fn, repeats: int) -> float:

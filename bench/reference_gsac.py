@@ -1,7 +1,7 @@
 """The GSAC learner as first written: one optimiser and one backward per loss, a `.item()` per
 metric, out-of-place ReLUs, in the order of paper Algorithm 1. Kept as the readable reference
 that the equivalence test (tests/test_fast_update.py) and the benchmark (bench/update.py) hold
-the fast `common.gsac.GSACLearner` to.
+the fast `common.algo.gsac.GSACLearner` to.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from typing import Iterator
 import torch
 from torch import nn
 
-from common import losses
+from common.algo import losses
 from common.config import ACTION_DIM, RunConfig
-from common.gsac import Temperature
-from common.networks import DistillationNet, SquashedGaussianActor, TwinCritic
+from common.algo.gsac import Temperature
+from common.algo.networks import DistillationNet, SquashedGaussianActor, TwinCritic
 
 
 def out_of_place_relus(module: nn.Module) -> None:

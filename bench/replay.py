@@ -1,5 +1,5 @@
 """How long a learner's minibatch takes to come out of a full replay (the paper's 50K rows of
-bagsac's columns), from common.replay's one array of whole rows against one array per column
+bagsac's columns), from common.algo.replay's one array of whole rows against one array per column
 (the layout it replaced), with the caches evicted before each draw, as an update evicts them
 in training. Both draw the same rows."""
 
@@ -10,9 +10,9 @@ import time
 
 import numpy as np
 
-from common import builder
+from common.run import builder
 from common.config import preset
-from common.gsac import to_tensors
+from common.algo.gsac import to_tensors
 
 EVICT_BYTES = 64 * 2**20  # more than this machine's caches
 

@@ -1,5 +1,5 @@
 """`python -m bench.sim`: env steps/s of the raw POMDP env, stock vs accelerated highway-env
-(common.fastsim), side by side in one process, on highway-v0 and highway-fast-v0.
+(common.env.fastsim), side by side in one process, on highway-v0 and highway-fast-v0.
 
 Each measurement is a PomdpEnv at the severe level driven by a seeded uniform random policy for
 a fixed number of steps, resets included. Stock and accelerated alternate for `--rounds` rounds
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from common.config import preset
-from common.pomdp import PomdpEnv
+from common.env.pomdp import PomdpEnv
 
 OUT = Path("bench-results")
 

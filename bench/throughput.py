@@ -53,7 +53,7 @@ def run_cluster(setting: Setting, actors: int, port: int) -> dict:
     """A local cluster run's throughput and the CPU share of each of its processes."""
     run_id = f"bench-cluster-{actors}-{setting.env}"
     cfg = bench_config(setting, run_id)
-    argv = [sys.executable, "-m", "services.cluster", "up", "--method", setting.method,
+    argv = [sys.executable, "-m", "services.launcher", "up", "--method", setting.method,
             "--level", setting.level, "--env", setting.env, "--steps", str(setting.steps),
             "--seed", "0", "--run-id", run_id, "--runs-dir", cfg.runs_dir, "--actors", str(actors),
             "--port", str(port), "--refresh", "5", "--set", "train.eval_episodes=0",

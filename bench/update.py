@@ -1,7 +1,7 @@
 """Isolated GSAC update rate of every update path, side by side in one process, one torch
 thread, on one fixed random minibatch: the reference (bench/reference_gsac.py, the update as
-first written: one optimiser and backward per loss), `autograd` (common.gsac: one backward per
-step, the fused Adam kernel), `manual` (common.manual_gsac: gradients written out, no autograd)
+first written: one optimiser and backward per loss), `autograd` (common.algo.gsac: one backward per
+step, the fused Adam kernel), `manual` (common.algo.manual_gsac: gradients written out, no autograd)
 and `compiled` (manual through torch.compile). The last three are `sac.update`'s choices.
 
 The learners take turns, a block of updates each, for `repeats` rounds; each is timed by
@@ -34,8 +34,8 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from bench.reference_gsac import ReferenceGSACLearner
 from common.config import RunConfig, preset
-from common.gsac import GSACLearner, to_tensors, transition_columns
-from common.manual_gsac import ManualGradientGSACLearner
+from common.algo.gsac import GSACLearner, to_tensors, transition_columns
+from common.algo.manual_gsac import ManualGradientGSACLearner
 
 OUT = Path("bench-results")
 LAMBDA = 0.1

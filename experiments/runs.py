@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from common.config import RunConfig, config_differences, from_dict, lookup, preset
-from common.metrics import read_metrics
+from common.telemetry.metrics import read_metrics
 
 LAST_N = 5
 ACTIVE_MARGIN = 0.01  # lambda_t counts as active above lambda_min + this

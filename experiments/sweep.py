@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from common import rundir
+from common.run import rundir
 from common.config import MISSING, UPDATE_MODES, config_differences, lookup
 from experiments.grids import GRIDS, RunSpec, grid
 
@@ -60,7 +60,7 @@ def command(spec: RunSpec, mode: str, runs_dir: Path, slot: int, actors: int,
     if mode == "serial":
         return [sys.executable, "-m", "services.serial", *config, "--runs-dir",
                 str(runs_dir), "--set", "train.progress_every=1000"]
-    return [sys.executable, "-m", "services.cluster", "up", *config, "--runs-dir",
+    return [sys.executable, "-m", "services.launcher", "up", *config, "--runs-dir",
             str(runs_dir), *([] if resume else ["--actors", str(actors)]),
             "--port", str(CLUSTER_BASE_PORT + slot), "--refresh", "30"]
 

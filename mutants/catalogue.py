@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-GSAC, REF, LOSSES = "common/gsac.py", "bench/reference_gsac.py", "common/losses.py"
-MANUAL, MANUAL_TESTS = "common/manual_gsac.py", ("tests/test_manual_update.py",)
+GSAC, REF, LOSSES = "common/algo/gsac.py", "bench/reference_gsac.py", "common/algo/losses.py"
+MANUAL, MANUAL_TESTS = "common/algo/manual_gsac.py", ("tests/test_manual_update.py",)
 LEARNER, ACTOR = "services/learner/service.py", "services/actor/service.py"
 UPDATE_TESTS = ("tests/test_networks_losses.py", "tests/test_fast_update.py")
 SERVICE_TESTS = ("tests/test_services.py",)
@@ -37,10 +37,10 @@ MUTANTS = [
            (REF, "next_action, next_logp, _ = target_actor(next_actor_x)",
             'next_action, next_logp, _ = self.control(batch["next_history"])')),
     mutant("wire-extra-array", "the wire accepts an unknown extra array", ("tests/test_wire.py",),
-           ("common/wire.py", "set(arrays_raw) != set(schema.arrays)",
+           ("common/bus/wire.py", "set(arrays_raw) != set(schema.arrays)",
             "not set(schema.arrays) <= set(arrays_raw)")),
     mutant("replay-samples-capacity", "replay samples unfilled rows", ("tests/test_replay.py",),
-           ("common/replay.py", "self.rows_at(self.rng.integers(0, self.size, size=batch_size))",
+           ("common/algo/replay.py", "self.rows_at(self.rng.integers(0, self.size, size=batch_size))",
             "self.rows_at(self.rng.integers(0, self.capacity, size=batch_size))")),
     mutant("learner-boundary-wait-as-data", "a learner held at a boundary says it waits for data",
            SERVICE_TESTS,
@@ -48,7 +48,7 @@ MUTANTS = [
             "if pending_rows and insert_room_now < 0:")),
     mutant("replay-columns-overlap", "the replay's columns share their first fields",
            ("tests/test_replay.py",),
-           ("common/replay.py", "(slice(width, width + size), shape)", "(slice(0, size), shape)")),
+           ("common/algo/replay.py", "(slice(width, width + size), shape)", "(slice(0, size), shape)")),
     mutant("report-cv-as-std", "the report writes the std as the CV", ("tests/test_results.py",),
            ("experiments/report.py", "num(100 * std / mean if several and mean else None)",
             "num(std if several and mean else None)")),
@@ -59,7 +59,7 @@ MUTANTS = [
             "count = float(active)")),
     mutant("ensemble-shared-minibatch", "all ensemble members train on one minibatch",
            ("tests/test_ensemble.py::test_each_member_trains_on_its_own_minibatch",),
-           ("common/ensemble.py",
+           ("common/algo/ensemble.py",
             "sample_index((self.model.members, self.cfg.ensemble.batch_size))",
             "sample_index((self.cfg.ensemble.batch_size,))")),
     mutant("distill-sampled-teacher", "D regresses pi_g's sampled action", UPDATE_TESTS,
@@ -68,7 +68,7 @@ MUTANTS = [
            (REF, 'teacher = self.guiding.deterministic(batch["state"])',
             'teacher = self.guiding(batch["state"])[0]')),
     mutant("guiding-every-step", "the guiding actor acts on every step", ("tests/test_acting.py",),
-           ("common/acting.py", "return self.guided and self.steps % 2 == 0",
+           ("common/run/acting.py", "return self.guided and self.steps % 2 == 0",
             "return self.guided")),
     mutant("policy-lag-sign", "policy lag measured as version - updates", SERVICE_TESTS,
            (LEARNER, "return updates - versions", "return versions - updates")),
@@ -91,7 +91,7 @@ MUTANTS = [
            (LOSSES, "((control_action - distilled_action.detach()) ** 2)",
             "((control_action - distilled_action) ** 2)")),
     mutant("percentile-high", "u_hi calibrated at P95 instead of P90", ("tests/test_guidance.py",),
-           ("common/guidance.py", "np.percentile(values, self.cfg.high_percentile)",
+           ("common/algo/guidance.py", "np.percentile(values, self.cfg.high_percentile)",
             "np.percentile(values, self.cfg.high_percentile + 5)")),
 
     # What the rest of the code suggests.
@@ -112,20 +112,20 @@ MUTANTS = [
            (LOSSES, "return 2.0 * pair_sum / (n * (n - 1))", "return pair_sum / (n * (n - 1))")),
     mutant("warmup-off-by-one", "the warmup holds lambda_max one step too long",
            ("tests/test_guidance.py",),
-           ("common/guidance.py", "if env_step < self.cfg.warmup_steps:",
+           ("common/algo/guidance.py", "if env_step < self.cfg.warmup_steps:",
             "if env_step <= self.cfg.warmup_steps:")),
     mutant("ensemble-target-slice", "the ensemble predicts the oldest frame, not o_{t+1}",
            ("tests/test_ensemble.py::test_target_is_the_next_observation_or_the_next_state",),
-           ("common/ensemble.py", 'transitions["next_history"][:, -self.state_dim:]',
+           ("common/algo/ensemble.py", 'transitions["next_history"][:, -self.state_dim:]',
             'transitions["next_history"][:, :self.state_dim]')),
     mutant("replay-cursor-off-by-one", "the ring buffer skips a row", ("tests/test_replay.py",),
-           ("common/replay.py", "idx = (self.cursor + np.arange(n)) % self.capacity",
+           ("common/algo/replay.py", "idx = (self.cursor + np.arange(n)) % self.capacity",
             "idx = (self.cursor + 1 + np.arange(n)) % self.capacity")),
     mutant("rate-off-by-one", "updates start one step late", ("tests/test_rate.py",),
-           ("common/rate.py", "ready = inserted - self.learning_starts + 1",
+           ("common/algo/rate.py", "ready = inserted - self.learning_starts + 1",
             "ready = inserted - self.learning_starts")),
     mutant("rate-backlog-sign", "the backlog has the wrong sign", ("tests/test_rate.py",),
-           ("common/rate.py", "return inserted - self.consumed(updates)",
+           ("common/algo/rate.py", "return inserted - self.consumed(updates)",
             "return self.consumed(updates) - inserted")),
     mutant("serial-updates-lag", "the serial trainer updates for t, not t + 1 steps",
            ("tests/test_serial_short.py",),
@@ -136,35 +136,35 @@ MUTANTS = [
            ("services/serial/trainer.py", "(t + 1) % tr.eval_every == 0", "t % tr.eval_every == 0")),
     mutant("serial-env-ignores-seed", "the serial env is seeded with a constant",
            ("tests/test_serial_short.py::test_another_seed_gives_another_run",),
-           ("common/builder.py", "return PomdpEnv(cfg.env, cfg.pomdp, cfg.train.seed)",
+           ("common/run/builder.py", "return PomdpEnv(cfg.env, cfg.pomdp, cfg.train.seed)",
             "return PomdpEnv(cfg.env, cfg.pomdp, 0)")),
     mutant("learner-ignores-seed", "the networks are seeded with a constant",
            ("tests/test_builder.py",),
-           ("common/builder.py", "torch.manual_seed(cfg.train.seed)\n    if cfg.sac.update",
+           ("common/run/builder.py", "torch.manual_seed(cfg.train.seed)\n    if cfg.sac.update",
             "torch.manual_seed(0)\n    if cfg.sac.update")),
     mutant("eval-on-train-seeds", "evaluation reuses the serial trainer's scenarios",
            ("tests/test_builder.py",),
-           ("common/builder.py", "return cfg.train.seed + EVAL_OFFSET", "return cfg.train.seed")),
+           ("common/run/builder.py", "return cfg.train.seed + EVAL_OFFSET", "return cfg.train.seed")),
     mutant("actor-env-seeds-collide", "actor i's env seeds overlap actor i + 1's",
            ("tests/test_builder.py",),
-           ("common/builder.py", "ENVS_PER_ACTOR_MAX * actor_index + env_index",
+           ("common/run/builder.py", "ENVS_PER_ACTOR_MAX * actor_index + env_index",
             "actor_index + env_index")),
     mutant("eval-stochastic", "evaluation samples actions", ("tests/test_acting.py",),
-           ("common/acting.py", "action = policy.act(history, deterministic=True)",
+           ("common/run/acting.py", "action = policy.act(history, deterministic=True)",
             "action = policy.act(history)")),
     mutant("eval-reads-state", "evaluation acts with pi_g on the state", ("tests/test_acting.py",),
-           ("common/acting.py", "_, history = env.reset(seed=base_seed + i)",
+           ("common/run/acting.py", "_, history = env.reset(seed=base_seed + i)",
             "state, history = env.reset(seed=base_seed + i)"),
-           ("common/acting.py", "action = policy.act(history, deterministic=True)",
+           ("common/run/acting.py", "action = policy.act(history, deterministic=True)",
             "action = policy.act(history, state, deterministic=True)")),
     mutant("eval-one-scenario", "every eval episode replays one seed", ("tests/test_acting.py",),
-           ("common/acting.py", "env.reset(seed=base_seed + i)", "env.reset(seed=base_seed)")),
+           ("common/run/acting.py", "env.reset(seed=base_seed + i)", "env.reset(seed=base_seed)")),
     mutant("wire-accepts-nan", "the wire lets non-finite arrays through", ("tests/test_wire.py",),
-           ("common/wire.py", 'if dtype.kind == "f" and not np.isfinite(array).all():',
+           ("common/bus/wire.py", 'if dtype.kind == "f" and not np.isfinite(array).all():',
             "if False:")),
     mutant("weights-skip-guiding", "an actor loads only the control actor's weights",
            SERVICE_TESTS,
-           ("common/service.py", '(("control", policy.control), ("guiding", policy.guiding))',
+           ("services/context.py", '(("control", policy.control), ("guiding", policy.guiding))',
             '(("control", policy.control),)')),
     mutant("actor-adopts-older-weights", "an actor adopts any weights it receives", SERVICE_TESTS,
            (ACTOR, 'newer = [m for m in messages if m.scalars["policy_version"] > version]',
@@ -208,7 +208,7 @@ MUTANTS = [
     mutant("ensemble-misses-restarted-rows", "a restarted actor's lower row offset counts as missed",
            SERVICE_TESTS,
            ("services/ensemble/service.py", "max(seq - seen[sender], 0)", "abs(seq - seen[sender])")),
-    # The hand-written gradients of common/manual_gsac.py.
+    # The hand-written gradients of common/algo/manual_gsac.py.
     mutant("manual-no-squash-gradient", "log pi's tanh-correction term left out of dlogpi/du",
            MANUAL_TESTS,
            (MANUAL, " + 2.0 * d_logp * self.action", "")),
@@ -226,7 +226,7 @@ MUTANTS = [
             "threshold_backward(dy.mm(weight), inputs[i - 1] if i > 1 else inputs[i], 0.0)")),
 mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ignores its ReLUs",
            ("tests/test_ensemble.py",),
-           ("common/networks.py", """dy = torch.ops.aten.threshold_backward(
+           ("common/algo/networks.py", """dy = torch.ops.aten.threshold_backward(
                     torch.bmm(dy, self.weights[i].transpose(1, 2)), inputs[i], 0.0)""",
             "dy = torch.bmm(dy, self.weights[i].transpose(1, 2))")),
     mutant("adam-ops-no-bias-correction", "the compiled path's Adam skips 1 - b1^t",
@@ -236,27 +236,27 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
     # The launcher's adaptive placement and the telemetry's queued rows.
     mutant("placement-counts-env-steps-only", "a probe window counts env steps, not the lesser "
            "of env steps and updates", ("tests/test_placement.py",),
-           ("services/cluster/placement.py",
+           ("services/launcher/placement.py",
             "return (min(end[1] - start[1], (end[2] - start[2]) / self.updates_per_step)",
             "return ((end[1] - start[1])")),
     mutant("placement-no-warmup", "the first probe starts as updates begin", ("tests/test_placement.py",),
-           ("services/cluster/placement.py", "self._hold_until = now + self.warmup_s",
+           ("services/launcher/placement.py", "self._hold_until = now + self.warmup_s",
             "self._hold_until = now")),
     mutant("placement-probes-a-saturated-learner", "a learner alone that never waits is taken "
            "for starved, so shared is probed", ("tests/test_placement.py",),
-           ("services/cluster/placement.py", "saturated = starved <= self.starved_max",
+           ("services/launcher/placement.py", "saturated = starved <= self.starved_max",
             "saturated = False")),
     mutant("placement-probes-a-starved-shared-learner", "a learner that waits even with a core "
            "shared is probed alone anyway", ("tests/test_placement.py",),
-           ("services/cluster/placement.py", 'verdict = "probe" if saturated else SHARED',
+           ("services/launcher/placement.py", 'verdict = "probe" if saturated else SHARED',
             'verdict = "probe"')),
     mutant("placement-counts-held-time", "a window counts the time the learner was held at an "
            "evaluation or checkpoint step, which reads as never waiting", ("tests/test_placement.py",),
-           ("services/cluster/placement.py", "return end[0] - start[0] - (end[4] - start[4])",
+           ("services/launcher/placement.py", "return end[0] - start[0] - (end[4] - start[4])",
             "return end[0] - start[0]")),
     mutant("placement-probes-on-one-saturated-window", "one saturated shared window starts a "
            "probe, so a catch-up after a hold does", ("tests/test_placement.py",),
-           ("services/cluster/placement.py", "confirm: int = 2", "confirm: int = 1")),
+           ("services/launcher/placement.py", "confirm: int = 2", "confirm: int = 1")),
     mutant("placement-starved-by-boundary-waits", "the learner's progress counts its waits at "
            "evaluation and checkpoint steps as starved", ("tests/test_services.py",),
            ("services/learner/service.py",
@@ -267,11 +267,11 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
            ("services/learner/service.py", '"held_s": waits.get("boundary", 0.0)}', '"held_s": 0.0}')),
     mutant("priority-nice-only-within-its-group", "a service lowers its own nice but not its "
            "autogroup's, so it keeps its share against the learner", ("tests/test_priority.py",),
-           ("common/priority.py", "            group.write(str(niceness))",
+           ("common/run/priority.py", "            group.write(str(niceness))",
             "            pass")),
     mutant("telemetry-close-drops-queued-rows", "close() leaves the queued rows unsent",
            ("tests/test_telemetry.py",),
-           ("common/telemetry.py", """        try:
+           ("common/telemetry/recorder.py", """        try:
             self.send_rows()
         except""", """        try:
             pass

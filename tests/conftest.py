@@ -51,11 +51,11 @@ def small_config(method: str, tmp_path: Path, steps: int = 400, **overrides) -> 
 
 def cluster_up_argv(runs: Path, run_id: str, port: int, steps: int, seed: int,
                     refresh: float) -> list[str]:
-    """`services.cluster up` for a small, fast bagsac run (no evaluation) on loopback."""
+    """`services.launcher up` for a small, fast bagsac run (no evaluation) on loopback."""
     small = ["sac.learning_starts=64", "sac.batch_size=64", "ensemble.batch_size=64",
              "sac.hidden_size=32", "guidance.warmup_steps=100", "train.eval_episodes=0",
              'env.highway_config={"duration": 8}']
-    argv = [sys.executable, "-m", "services.cluster", "up", "--method", "bagsac", "--level",
+    argv = [sys.executable, "-m", "services.launcher", "up", "--method", "bagsac", "--level",
             "moderate", "--env", "highway-fast-v0", "--seed", str(seed), "--steps", str(steps),
             "--run-id", run_id, "--runs-dir", str(runs), "--port", str(port),
             "--refresh", str(refresh)]

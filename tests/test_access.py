@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from common.access import LAUNCHER
-from common.bus import REFUSED, client_config, open_session
-from common.keys import Keys
-from services.cluster.__main__ import router_command, service_commands
-from services.cluster.security import prepare
+from common.security.access import LAUNCHER
+from common.bus.session import REFUSED, client_config, open_session
+from common.bus.keys import Keys
+from services.launcher.__main__ import router_command, service_commands
+from services.launcher.security import prepare
 from tests.conftest import small_config
 
 PORT = 18500 + os.getpid() % 150

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from common.acting import ActingPolicy, EnvLoop, evaluate
-from common.builder import make_initial_policy
+from common.run.acting import ActingPolicy, EnvLoop, evaluate
+from common.run.builder import make_initial_policy
 from common.config import preset
-from common.pomdp import PomdpEnv
+from common.env.pomdp import PomdpEnv
 
 
 class RecordingPolicy(ActingPolicy):

@@ -2,7 +2,7 @@
 
 import torch
 
-from common import builder
+from common.run import builder
 from common.config import preset
 
 

@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import checkpoint, rundir
+from common.run import checkpoint
+from common.run import rundir
 from common.config import ConfigError
-from common.metrics import read_metrics
-from common.replay import ReplayBuffer
+from common.telemetry.metrics import read_metrics
+from common.algo.replay import ReplayBuffer
 from services.serial.trainer import SerialTrainer
 from tests.conftest import small_config
 
@@ -118,7 +119,7 @@ def test_a_second_writer_of_a_run_is_refused_until_the_first_ends(tmp_path):
     rundir.hold_writer_lock(tmp_path, "learner").close()
 
     holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time; from pathlib import Path; from common import rundir; "
+        "import sys, time; from pathlib import Path; from common.run import rundir; "
         f"lock = rundir.hold_writer_lock(Path({str(tmp_path)!r}), 'learner'); print('held', flush=True); "
         "time.sleep(60)")], stdout=subprocess.PIPE, text=True)
     try:

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import zenoh
 
-from common.access import LAUNCHER
-from common.bus import client_config
-from common.keys import Keys
-from common.metrics import read_metrics
-from services.cluster import security
-from services.cluster.__main__ import pid_alive
+from common.security.access import LAUNCHER
+from common.bus.session import client_config
+from common.bus.keys import Keys
+from common.telemetry.metrics import read_metrics
+from services.launcher import security
+from services.launcher.__main__ import pid_alive
 from tests.conftest import read_rrd_scalars
 
 pytestmark = pytest.mark.slow
@@ -58,7 +58,7 @@ def wait_for(predicate, timeout, what):
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     runs = tmp_path_factory.mktemp("runs")
-    argv = [sys.executable, "-m", "services.cluster", "up", "--method", "bagsac",
+    argv = [sys.executable, "-m", "services.launcher", "up", "--method", "bagsac",
             "--level", "moderate", "--steps", str(STEPS), "--run-id", RUN, "--runs-dir", str(runs),
             "--port", str(PORT), "--refresh", "1",
             "--set", "guidance.warmup_steps=300", "--set", "train.eval_every=600",

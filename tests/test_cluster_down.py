@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from services.cluster.__main__ import pid_alive
+from services.launcher.__main__ import pid_alive
 from tests.conftest import read_rrd_scalars
 
 pytestmark = pytest.mark.slow
@@ -17,7 +17,7 @@ PORT = 17950 + os.getpid() % 40
 
 def test_down_mid_run_stops_everything_cleanly(tmp_path):
     up = subprocess.Popen(
-        [sys.executable, "-m", "services.cluster", "up", "--method", "gsac", "--steps", "100000",
+        [sys.executable, "-m", "services.launcher", "up", "--method", "gsac", "--steps", "100000",
          "--run-id", "it-down", "--runs-dir", str(tmp_path), "--port", str(PORT), "--refresh", "1",
          "--set", "train.eval_episodes=0", "--set", "cluster.eval_actor=false"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -26,7 +26,7 @@ def test_down_mid_run_stops_everything_cleanly(tmp_path):
     while time.monotonic() < deadline and not (metrics.exists() and metrics.stat().st_size > 0):
         time.sleep(0.5)  # the learner writes step records once it updates
     assert metrics.exists(), "the cluster never started updating"
-    down = subprocess.run([sys.executable, "-m", "services.cluster", "down", "--runs-dir",
+    down = subprocess.run([sys.executable, "-m", "services.launcher", "down", "--runs-dir",
                            str(tmp_path), "--port", str(PORT)], capture_output=True, text=True,
                           timeout=120)
     assert down.returncode == 0, down.stdout + down.stderr
@@ -39,6 +39,6 @@ def test_down_mid_run_stops_everything_cleanly(tmp_path):
         assert "stopped (stop from cluster: make down)" in log, log[-500:]
     lam = read_rrd_scalars(tmp_path / "it-down" / "ensemble-0.rrd")["/guidance/lambda"][1]
     assert len(lam) > 0 and set(lam) == {0.1}  # gsac: fixed lambda, still logged by the ensemble
-    again = subprocess.run([sys.executable, "-m", "services.cluster", "down", "--runs-dir",
+    again = subprocess.run([sys.executable, "-m", "services.launcher", "down", "--runs-dir",
                             str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert "nothing running" in again.stdout

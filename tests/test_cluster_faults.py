@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from common import checkpoint
-from services.cluster.__main__ import pid_alive
+from common.run import checkpoint
+from services.launcher.__main__ import pid_alive
 from tests.conftest import cluster_up_argv
 
 pytestmark = pytest.mark.slow
@@ -24,7 +24,7 @@ PORT = 18100 + os.getpid() % 300
 
 
 class Launch:
-    """`services.cluster up` in the background, its output collected line by line."""
+    """`services.launcher up` in the background, its output collected line by line."""
 
     def __init__(self, runs: Path, run_id: str, port: int, steps: int, *sets: str):
         self.run_dir, self.port, self.lines = runs / run_id, port, []
@@ -123,7 +123,7 @@ def test_a_killed_learner_is_resumed_from_its_checkpoint_with_the_right_counts(t
     assert saved_at in (400, 800)
 
     resume = subprocess.run(
-        [sys.executable, "-m", "services.cluster", "up", "--config", str(run.run_dir / "config.json"),
+        [sys.executable, "-m", "services.launcher", "up", "--config", str(run.run_dir / "config.json"),
          "--resume", "--runs-dir", str(tmp_path), "--port", str(PORT + 3), "--refresh", "1"],
         capture_output=True, text=True, timeout=400)
     assert resume.returncode == 0, resume.stdout[-3000:]
@@ -131,7 +131,7 @@ def test_a_killed_learner_is_resumed_from_its_checkpoint_with_the_right_counts(t
     assert summary["status"] == "done"
     assert summary["env_steps"] == 1200 and summary["updates"] == 1200 - 64 + 1
     assert f"resumed at env step {saved_at}" in (run.run_dir / "logs" / "learner-0.log").read_text()
-    from common.metrics import read_metrics
+    from common.telemetry.metrics import read_metrics
     evals = [e["env_step"] for e in read_metrics(run.run_dir / "metrics.jsonl", "eval")]
     assert evals == [300, 600, 900, 1200]  # none lost, none twice: cut back to the checkpoint
     assert [e["policy_version"] for e in read_metrics(run.run_dir / "metrics.jsonl", "eval")] == \

@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 import zenoh
 
-from common.bus import client_config
+from common.bus.session import client_config
 from common.config import preset
-from common.keys import Keys
-from common.metrics import read_metrics
-from common.access import LAUNCHER
-from services.cluster import security
-from services.cluster.__main__ import router_command, service_commands, stop_processes
+from common.bus.keys import Keys
+from common.telemetry.metrics import read_metrics
+from common.security.access import LAUNCHER
+from services.launcher import security
+from services.launcher.__main__ import router_command, service_commands, stop_processes
 from services.serial.trainer import SerialTrainer
 from tests.conftest import cluster_up_argv
 
@@ -98,7 +98,7 @@ def test_a_slow_eval_actor_scores_exactly_the_weights_of_each_eval_step(tmp_path
 
 
 def launch(runs: Path, run_id: str, port: int, steps: int) -> tuple[subprocess.CompletedProcess, dict]:
-    """A cluster run via `services.cluster up`, recording each actor's first transition batch."""
+    """A cluster run via `services.launcher up`, recording each actor's first transition batch."""
     # Updates wait for 256 transitions, more than one actor's share of the run (1.5 x 300 / 2),
     # so each actor's first batch is acted by the initial weights however late it starts: with
     # updates from 64 transitions, a late actor-1 could adopt newer weights before its first step.

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from common import losses
+from common.algo import losses
 
 from common.config import preset
-from common.ensemble import DisagreementEnsemble
+from common.algo.ensemble import DisagreementEnsemble
 
 
 def transitions(n, rng, scale=1.0):

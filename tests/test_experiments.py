@@ -234,7 +234,7 @@ def test_a_run_is_complete_only_with_a_summary_and_the_same_config(tmp_path):
 
 
 def test_a_failed_run_is_not_complete_and_an_interrupted_one_resumes_from_its_checkpoint(tmp_path):
-    from common import rundir
+    from common.run import rundir
     from experiments.sweep import command, is_complete, resumable
 
     spec = grid("smoke")[0]

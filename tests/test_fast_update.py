@@ -1,4 +1,4 @@
-"""The fast update (common.gsac) against the reference update (bench/reference_gsac.py).
+"""The fast update (common.algo.gsac) against the reference update (bench/reference_gsac.py).
 
 Both learners start from the same seed, so from the same weights, and get the same batches,
 lambdas and noise (the global generator reseeded before each update). The fast update runs the
@@ -17,7 +17,7 @@ import torch
 from bench.reference_gsac import ReferenceGSACLearner
 from bench.update import fixed_batch
 from common.config import preset
-from common.gsac import FusedAdam, GSACLearner, UpdateMetrics
+from common.algo.gsac import FusedAdam, GSACLearner, UpdateMetrics
 
 UPDATES = 20
 MODULES = {"bagsac": ("critic", "critic_target", "control", "control_temp", "guiding",

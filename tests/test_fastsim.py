@@ -1,4 +1,4 @@
-"""common.fastsim is bit-identical to stock highway-env.
+"""common.env.fastsim is bit-identical to stock highway-env.
 
 Stock and accelerated PomdpEnvs run side by side on the same seeds and actions. At every step
 s_t, h_t (whose newest slot is o_t), reward, terminated, truncated, crashed and speed must be
@@ -28,11 +28,11 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 
 from common.config import EnvConfig, preset
-from common.fastsim import collisions
-from common.fastsim.env import FastHighwayEnv, FastHighwayEnvFast
-from common.fastsim.road import FastRoad
-from common.networks import SquashedGaussianActor
-from common.pomdp import PomdpEnv, Step, make_highway
+from common.env.fastsim import collisions
+from common.env.fastsim.env import FastHighwayEnv, FastHighwayEnvFast
+from common.env.fastsim.road import FastRoad
+from common.algo.networks import SquashedGaussianActor
+from common.env.pomdp import PomdpEnv, Step, make_highway
 
 ENVS = ("highway-fast-v0", "highway-v0")
 LEVELS = ("mild", "moderate", "severe")

@@ -8,7 +8,7 @@ import time
 import pytest
 import torch
 
-from common.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
+from common.run.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
 from services.serial.trainer import SerialTrainer
 from tests.conftest import small_config
 

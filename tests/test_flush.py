@@ -4,8 +4,8 @@ as it goes (the file then lacks only the footer that `rerun rrd verify` looks fo
 
 import json
 
-from common import metrics
-from common.metrics import MetricsWriter
+from common.telemetry import metrics
+from common.telemetry.metrics import MetricsWriter
 
 
 def test_step_records_reach_the_file_without_a_close(tmp_path, monkeypatch):
@@ -31,7 +31,7 @@ def test_step_records_wait_for_the_flush_interval(tmp_path, monkeypatch):
 KILLED_LOGGER = """
 import os, sys, time
 from pathlib import Path
-from common import telemetry
+from common.telemetry import recorder as telemetry
 tel = telemetry.Telemetry(Path(sys.argv[1]), "actor-0", "flush-test")
 for t in range(1000):
     tel.scalars(t, {"returns/episode": float(t)})

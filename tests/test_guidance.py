@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from common.config import GuidanceConfig
-from common.guidance import AdaptiveLambda, LinearDecay, ThresholdLambda, make_schedule
-from common.losses import disagreement
+from common.algo.guidance import AdaptiveLambda, LinearDecay, ThresholdLambda, make_schedule
+from common.algo.losses import disagreement
 
 
 def test_eq4_on_a_three_member_toy_ensemble():

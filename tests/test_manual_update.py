@@ -1,4 +1,4 @@
-"""The hand-written gradients (common.manual_gsac) against autograd (common.gsac.GSACLearner).
+"""The hand-written gradients (common.algo.manual_gsac) against autograd (common.algo.gsac.GSACLearner).
 
 Both learners start from the same weights and get the same batches, lambdas and noise (the
 global generator reseeded before each update). Their sums run in different orders, so they
@@ -14,12 +14,12 @@ import pytest
 import torch
 
 from bench.update import fixed_batch
-from common.builder import make_learner
+from common.run.builder import make_learner
 from common.config import ConfigError, preset
-from common.gsac import FusedAdam, GSACLearner
-from common.manual_gsac import (CriticPass, ManualGradientGSACLearner, Sample,
+from common.algo.gsac import FusedAdam, GSACLearner
+from common.algo.manual_gsac import (CriticPass, ManualGradientGSACLearner, Sample,
                                 adam_in_torch_ops, linears, mlp_backward, mlp_forward)
-from common.networks import SquashedGaussianActor
+from common.algo.networks import SquashedGaussianActor
 from tests.test_fast_update import MODULES
 
 UPDATES = 20
@@ -184,7 +184,7 @@ def test_a_compiled_update_that_cannot_compile_says_so_in_one_line():
     learner = make_learner(cfg.validate())
     failing = mock.Mock(side_effect=RuntimeError(  # as Inductor words it, hint line included
         "InvalidCxxCompiler: No working C++ compiler\n\nSet TORCHDYNAMO_VERBOSE=1 for more"))
-    with mock.patch("common.manual_gsac.torch.compile", failing), \
+    with mock.patch("common.algo.manual_gsac.torch.compile", failing), \
             pytest.raises(ConfigError) as caught:
         learner.compile_now()
     message = str(caught.value)

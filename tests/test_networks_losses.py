@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from common import losses
+from common.algo import losses
 from common.config import preset
-from common.gsac import GSACLearner, to_tensors, transition_columns
-from common.networks import BatchedEnsemble, SquashedGaussianActor, mlp
+from common.algo.gsac import GSACLearner, to_tensors, transition_columns
+from common.algo.networks import BatchedEnsemble, SquashedGaussianActor, mlp
 
 
 def test_batched_ensemble_equals_a_loop_of_member_mlps():

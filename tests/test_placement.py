@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import pytest
 
 from common.config import ConfigError, preset
-from services.cluster.placement import (LEARNER_ALONE, SHARED, AdaptivePlacement, Placer,
+from services.launcher.placement import (LEARNER_ALONE, SHARED, AdaptivePlacement, Placer,
                                         cpu_sets, decision_line, set_affinity)
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from common.config import POMDP_LEVELS, EnvConfig, PomdpConfig
-from common.pomdp import History, ObservationModel, PomdpEnv
+from common.env.pomdp import History, ObservationModel, PomdpEnv
 
 ROWS, FEATURES = 5, 5
 

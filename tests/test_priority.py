@@ -1,4 +1,4 @@
-"""common/priority.py on real processes: a service in a session of its own lowers its
+"""common/run/priority.py on real processes: a service in a session of its own lowers its
 autogroup's nice with its own; one in another's session leaves that session's group alone."""
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ pytestmark = pytest.mark.skipif(not AUTOGROUP.exists(), reason="needs Linux auto
 
 # the child reports what lower_priority said, its nice, and its autogroup line, which is empty
 # for a process in the kernel's default group (a session never made a group of its own)
-CHILD = ("import json, os; from common.priority import lower_priority; "
+CHILD = ("import json, os; from common.run.priority import lower_priority; "
          "print(json.dumps([lower_priority(7), os.getpriority(os.PRIO_PROCESS, 0), "
          "open('/proc/self/autogroup').read().strip()]))")
 

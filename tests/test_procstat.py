@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from common.procstat import CpuWindow, cpu_seconds
+from common.run.procstat import CpuWindow, cpu_seconds
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from common.rate import UpdateRatio
+from common.algo.rate import UpdateRatio
 
 
 @pytest.mark.parametrize("ups", [1.0, 0.5, 2.0, 0.3, 0.29])

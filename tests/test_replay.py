@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from common.replay import ReplayBuffer
+from common.algo.replay import ReplayBuffer
 
 
 def test_fifo_overwrites_the_oldest_rows_and_samples_only_filled_ones():

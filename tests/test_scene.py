@@ -3,10 +3,10 @@
 import numpy as np
 from rerun.chunk import RrdReader
 
-from common import builder
-from common.acting import ActingPolicy, evaluate
-from common.scene import scene_logger, to_metres
-from common.telemetry import Telemetry, eval_entities
+from common.run import builder
+from common.run.acting import ActingPolicy, evaluate
+from common.telemetry.scene import scene_logger, to_metres
+from common.telemetry.recorder import Telemetry, eval_entities
 from tests.conftest import small_config
 
 

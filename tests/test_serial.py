@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.metrics import read_metrics
+from common.telemetry.metrics import read_metrics
 from services.serial.trainer import SerialTrainer
 from tests.conftest import read_rrd_scalars, small_config
 

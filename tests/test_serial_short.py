@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from common.metrics import read_metrics
-from common.rate import UpdateRatio
+from common.telemetry.metrics import read_metrics
+from common.algo.rate import UpdateRatio
 from services.serial.trainer import SerialTrainer
 from tests.conftest import small_config
 

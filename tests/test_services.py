@@ -9,12 +9,13 @@ import pytest
 import torch
 
 from bench.update import fixed_batch
-from common import builder, wire
-from common.acting import ActingPolicy, EvalResult
+from common.run import builder
+from common.bus import wire
+from common.run.acting import ActingPolicy, EvalResult
 from common.config import GuidanceConfig, preset
-from common.guidance import AdaptiveLambda
-from common.rate import UpdateRatio
-from common.service import load_policy_state, policy_arrays, weight_shapes
+from common.algo.guidance import AdaptiveLambda
+from common.algo.rate import UpdateRatio
+from services.context import load_policy_state, policy_arrays, weight_shapes
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
 from services.ensemble.service import LOST_AFTER_S, lost_rows, missed_rows, score_rows
 from services.learner.service import (FINAL_EVAL_TIMEOUT_S, insert_room, lambda_too_old,

@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 import rerun as rr
 
-from common import layout, telemetry
-from common.telemetry import Telemetry, guidance_entities
+from common.telemetry import blueprint as layout
+from common.telemetry import recorder as telemetry
+from common.telemetry.recorder import Telemetry, guidance_entities
 from tests.conftest import read_rrd_blueprint, read_rrd_scalars, small_config
 
 STEPS = 3000

@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from common import logins
-from common.bus import client_config
-from common.keys import Keys
-from services.pki.__main__ import main as make_certs
+from common.security import logins
+from common.bus.session import client_config
+from common.bus.keys import Keys
+from common.security.pki import main as make_certs
 
 
 PORT = 18770 + os.getpid() % 25

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import wire
-from common.bounds import lambda_range, reward_range
-from common.bus import LOG_BURST, MAX_DROP_BUCKETS, OTHER_KEYS, UNKNOWN_SENDER, DropLog, Node, \
+from common.bus import wire
+from common.bus.bounds import lambda_range, reward_range
+from common.bus.session import LOG_BURST, MAX_DROP_BUCKETS, OTHER_KEYS, UNKNOWN_SENDER, DropLog, Node, \
     client_config
 from common.config import preset
-from common.bounds import actor_share
-from common.intake import Intake
-from common.keys import Keys
-from common.service import weight_shapes
+from common.bus.bounds import actor_share
+from common.bus.intake import Intake
+from common.bus.keys import Keys
+from services.context import weight_shapes
 
 PORT = 18660 + os.getpid() % 100
 

@@ -7,10 +7,10 @@ it acts and learns exactly as on the clean env; a guided method does not.
 import numpy as np
 import torch
 
-from common.acting import ActingPolicy, EnvLoop
+from common.run.acting import ActingPolicy, EnvLoop
 from common.config import EnvConfig, preset
-from common.gsac import GSACLearner, to_tensors, transition_columns
-from common.pomdp import PomdpEnv
+from common.algo.gsac import GSACLearner, to_tensors, transition_columns
+from common.env.pomdp import PomdpEnv
 
 
 class GarbageStateEnv(PomdpEnv):

@@ -6,10 +6,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from common import wire
-from common.bus import DropLog
+from common.bus import wire
+from common.bus.session import DropLog
 from common.config import preset
-from common.service import weight_shapes
+from services.context import weight_shapes
 
 
 @pytest.fixture(scope="module")

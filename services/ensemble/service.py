@@ -17,12 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from common import builder, checkpoint
-from common.guidance import Schedule
-from common.intake import Intake, actor_names
-from common.service import WAIT_NOTICE_S, ServiceContext
-from common.telemetry import guidance_entities
-from common.wire import Message
+from common.run import builder
+from common.run import checkpoint
+from common.algo.guidance import Schedule
+from common.bus.intake import Intake, actor_names
+from services.context import WAIT_NOTICE_S, ServiceContext
+from common.telemetry.recorder import guidance_entities
+from common.bus.wire import Message
 
 
 def score_rows(u_batch: np.ndarray, env_step: int, total_steps: int, warmup_origin: int,

@@ -1,7 +1,7 @@
 """The learner service: replay fed from `transitions/*`, the GSAC updates of the core, lambda_t
 from the ensemble (adaptive / threshold) or from its own schedule, weights every P updates.
 
-Rate control (`common/rate.py`): it performs updates_per_step x (inserted - learning_starts + 1)
+Rate control (`common/algo/rate.py`): it performs updates_per_step x (inserted - learning_starts + 1)
 updates, waits for data when it is ahead, and publishes its progress so actors can pause when
 they are ahead.
 It waits, too, rather than update with a lambda_t older than `cluster.max_lambda_lag` env steps.
@@ -26,17 +26,18 @@ from typing import Any
 
 import numpy as np
 
-from common import builder, checkpoint
-from common.acting import ActingPolicy
-from common.bus import AliveSet
+from common.run import builder
+from common.run import checkpoint
+from common.run.acting import ActingPolicy
+from common.bus.session import AliveSet
 from common.config import ConfigError
-from common.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
-from common.gsac import to_tensors
-from common.intake import Intake, actor_names, check_versions
-from common.rate import UpdateRatio
-from common.service import WAIT_NOTICE_S, ServiceContext, policy_arrays, policy_state
-from common.telemetry import update_entities
-from common import wire
+from common.run.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
+from common.algo.gsac import to_tensors
+from common.bus.intake import Intake, actor_names, check_versions
+from common.algo.rate import UpdateRatio
+from services.context import WAIT_NOTICE_S, ServiceContext, policy_arrays, policy_state
+from common.telemetry.recorder import update_entities
+from common.bus import wire
 
 UPDATES_PER_POLL = 4
 IDLE_SLEEP_S = 0.002

@@ -16,15 +16,17 @@ from typing import Any
 
 import numpy as np
 
-from common import builder, checkpoint, rundir
-from common.acting import ActingPolicy, EnvLoop, EpisodeStats, EvalResult, evaluate
+from common.run import builder
+from common.run import checkpoint
+from common.run import rundir
+from common.run.acting import ActingPolicy, EnvLoop, EpisodeStats, EvalResult, evaluate
 from common.config import RunConfig
-from common.faults import RunFailed, check_finite_losses
-from common.gsac import to_tensors
-from common.metrics import MetricsWriter
-from common.rate import UpdateRatio
-from common.scene import scene_logger
-from common.telemetry import Telemetry, eval_entities, guidance_entities, update_entities
+from common.run.faults import RunFailed, check_finite_losses
+from common.algo.gsac import to_tensors
+from common.telemetry.metrics import MetricsWriter
+from common.algo.rate import UpdateRatio
+from common.telemetry.scene import scene_logger
+from common.telemetry.recorder import Telemetry, eval_entities, guidance_entities, update_entities
 
 
 def write_config(run_dir: Path, cfg: RunConfig) -> None:

@@ -1,0 +1,172 @@
+"""The driving POMDP: highway-env's clean Kinematics state s_t, the corrupted observation
+o_t = M_t * s_t + eps_t (paper Eq. 1) and the observation history h_t.
+
+Rows of the 5x5 Kinematics matrix are vehicles (row 0 is the ego, never occluded); columns
+are presence, x, y, vx, vy. An occluded row is all zero, presence included; visible, present
+rows get Gaussian noise on x, y, vx, vy (presence stays 1, empty rows stay 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers the highway-* ids)
+import numpy as np
+
+from common.env import fastsim
+from common.config import KINEMATIC_FEATURES, EnvConfig, PomdpConfig, check_accelerated
+
+
+def make_highway(env_cfg: EnvConfig) -> gym.Env:
+    """A highway-env instance with Kinematics observations and continuous actions; accelerated
+    (common.env.fastsim, bit-identical) unless `env_cfg.accelerated` is false."""
+    config = {
+        "observation": {
+            "type": "Kinematics",
+            "vehicles_count": env_cfg.observed_vehicles,
+            "features": list(KINEMATIC_FEATURES),
+            "normalize": env_cfg.normalize,
+            "absolute": False,
+            "order": "sorted",
+        },
+        "action": {"type": "ContinuousAction"},
+        "policy_frequency": env_cfg.policy_frequency,
+        **env_cfg.highway_config,
+    }
+    if env_cfg.accelerated:
+        check_accelerated(env_cfg)
+        return fastsim.make_env(env_cfg.env_id, config)
+    return gym.make(env_cfg.env_id, config=config)
+
+
+class Occluder:
+    """Per-row visibility masks: i.i.d. Bernoulli, or a two-state Markov chain per row.
+
+    The chain leaves the occluded state with probability 1/L (mean burst length L) and enters
+    it with probability p / (L (1 - p)), so its stationary occlusion rate is p.
+    """
+
+    def __init__(self, num_rows: int, p: float, mode: str, mean_burst: float,
+                 rng: np.random.Generator):
+        self.num_rows, self.p, self.mode, self.rng = num_rows, p, mode, rng
+        self.p_leave = 1.0 / mean_burst
+        self.p_enter = p / (mean_burst * (1.0 - p)) if p > 0 else 0.0
+        self.occluded = np.zeros(num_rows, dtype=bool)
+
+    def reset(self) -> None:
+        """Start an episode; the Markov chain starts from its stationary distribution."""
+        self.occluded = self.rng.random(self.num_rows) < self.p
+        self.occluded[0] = False
+
+    def sample(self) -> np.ndarray:
+        """Occlusion flags for this step (row 0, the ego, is always visible)."""
+        draw = self.rng.random(self.num_rows)
+        if self.mode == "iid":
+            self.occluded = draw < self.p
+        else:
+            self.occluded = np.where(self.occluded, draw >= self.p_leave, draw < self.p_enter)
+        self.occluded[0] = False
+        return self.occluded
+
+
+class ObservationModel:
+    """Turns a clean Kinematics matrix s_t into the sensor observation o_t."""
+
+    def __init__(self, pomdp: PomdpConfig, num_rows: int, rng: np.random.Generator):
+        self.sigma = pomdp.sigma
+        self.rng = rng
+        self.occluder = Occluder(num_rows, pomdp.p_occlude, pomdp.occlusion_mode,
+                                 pomdp.mean_burst_length, rng)
+
+    def reset(self) -> None:
+        self.occluder.reset()
+
+    def observe(self, state: np.ndarray) -> np.ndarray:
+        """o_t for a (rows, features) state; returns a new float32 array of the same shape."""
+        obs = state.astype(np.float32, copy=True)
+        occluded = self.occluder.sample()
+        obs[occluded] = 0.0
+        if self.sigma > 0:
+            noisy = (~occluded) & (obs[:, 0] > 0.5)
+            noise = self.rng.normal(0.0, self.sigma, size=(int(noisy.sum()), obs.shape[1] - 1))
+            obs[noisy, 1:] += noise.astype(np.float32)
+        return obs
+
+
+class History:
+    """The last K flattened observations, oldest first, zero-padded at episode start."""
+
+    def __init__(self, length: int, obs_dim: int):
+        self.obs_dim = obs_dim
+        self.buffer = np.zeros(length * obs_dim, dtype=np.float32)
+
+    def reset(self) -> None:
+        self.buffer[:] = 0.0
+
+    def push(self, obs: np.ndarray) -> np.ndarray:
+        """Append o_t and return a copy of h_t."""
+        self.buffer[:-self.obs_dim] = self.buffer[self.obs_dim:]
+        self.buffer[-self.obs_dim:] = obs.reshape(-1)
+        return self.buffer.copy()
+
+
+@dataclass
+class Step:
+    """One env step as both actors and the critic see it."""
+
+    state: np.ndarray  # s_{t+1}, flattened clean state (privileged)
+    history: np.ndarray  # h_{t+1}, last K observations
+    reward: float
+    terminated: bool  # a true terminal (crash): no bootstrap
+    truncated: bool  # time limit: bootstrap
+    crashed: bool
+    speed: float
+
+
+class PomdpEnv:
+    """highway-env wrapped as the paper's POMDP; seeded for reproducibility."""
+
+    def __init__(self, env_cfg: EnvConfig, pomdp: PomdpConfig, seed: int):
+        self.env = make_highway(env_cfg)
+        self.seed = seed
+        self._needs_seed = True
+        rows = env_cfg.observed_vehicles
+        self.obs_model = ObservationModel(pomdp, rows, np.random.default_rng([seed, 1]))
+        self.history = History(pomdp.history_length, env_cfg.state_dim)
+        self.env.action_space.seed(seed)
+
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Start an episode; returns (s_0, h_0). The first reset uses the constructor's seed."""
+        if seed is not None:
+            self.obs_model.rng = np.random.default_rng([seed, 1])
+            self.obs_model.occluder.rng = self.obs_model.rng
+        elif self._needs_seed:
+            seed = self.seed
+        self._needs_seed = False
+        state, _ = self.env.reset(seed=seed)
+        self.obs_model.reset()
+        self.history.reset()
+        return self._split(state)
+
+    def step(self, action: np.ndarray) -> Step:
+        state, reward, terminated, truncated, info = self.env.step(action)
+        s, h = self._split(state)
+        return Step(s, h, float(reward), bool(terminated), bool(truncated),
+                    bool(info.get("crashed", False)), float(info.get("speed", 0.0)))
+
+    def rng_state(self) -> dict:
+        """The generators of traffic (highway-env's) and of occlusion and noise."""
+        return {"env": self.env.unwrapped.np_random.bit_generator.state,
+                "obs": self.obs_model.rng.bit_generator.state}
+
+    def set_rng_state(self, state: dict) -> None:
+        self.env.unwrapped.np_random.bit_generator.state = state["env"]
+        self.obs_model.rng.bit_generator.state = state["obs"]
+
+    def _split(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        obs = self.obs_model.observe(state)
+        return state.reshape(-1).astype(np.float32), self.history.push(obs)
+
+    def close(self) -> None:
+        self.env.close()

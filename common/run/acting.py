@@ -1,0 +1,212 @@
+"""The acting side: policies for inference and the env loop of Algorithm 1's interaction step.
+
+On each env the guiding actor pi_g(a|s_t) acts on even steps and the control actor pi_c(a|h_t)
+on odd steps; vanilla SAC has only the control actor and its transitions carry no state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+from torch import nn
+
+from common.config import ACTION_DIM, RunConfig
+from common.algo.networks import SquashedGaussianActor
+from common.env.pomdp import PomdpEnv
+
+if TYPE_CHECKING:
+    from common.telemetry.scene import SceneLogger
+
+
+class ActingPolicy:
+    """The actor networks used to act. The serial trainer shares the learner's modules; an actor
+    process owns copies and loads the learner's published weights (`load`)."""
+
+    def __init__(self, modules: dict[str, nn.Module], version: int = 0):
+        self.control = modules["control"]
+        self.guiding = modules.get("guiding")
+        self.version = version
+
+    @classmethod
+    def fresh(cls, cfg: RunConfig) -> "ActingPolicy":
+        """Untrained actors of the right shapes, for a process that will receive weights."""
+        net = dict(hidden=cfg.sac.hidden_size, layers=cfg.sac.num_layers)
+        modules: dict[str, nn.Module] = {
+            "control": SquashedGaussianActor(cfg.history_dim, ACTION_DIM, **net)}
+        if cfg.sac.guided:
+            modules["guiding"] = SquashedGaussianActor(cfg.env.state_dim, ACTION_DIM, **net)
+        return cls(modules)
+
+    @torch.no_grad()
+    def act(self, history: np.ndarray, state: np.ndarray | None = None,
+            deterministic: bool = False) -> np.ndarray:
+        """pi_g(.|state) when a state is given, else pi_c(.|history)."""
+        if state is not None:
+            actor, x = self.guiding, state
+        else:
+            actor, x = self.control, history
+        inp = torch.from_numpy(x).unsqueeze(0)
+        action = actor.deterministic(inp) if deterministic else actor(inp)[0]
+        return action[0].numpy()
+
+
+@dataclass
+class EpisodeStats:
+    """One finished training or evaluation episode."""
+
+    episode_return: float
+    length: int
+    crashed: bool
+    mean_speed: float
+    mean_abs_jerk: float  # |d(longitudinal acceleration)/dt| in m/s^3, averaged over steps
+
+
+class EpisodeTracker:
+    """Accumulates return, speed and longitudinal jerk over an episode."""
+
+    def __init__(self, policy_frequency: int, acceleration_range: tuple[float, float]):
+        self.dt = 1.0 / policy_frequency
+        self.half_range = (acceleration_range[1] - acceleration_range[0]) / 2.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.ret, self.length, self.speed_sum, self.jerk_sum = 0.0, 0, 0.0, 0.0
+        self.last_accel: float | None = None
+
+    def add(self, action: np.ndarray, reward: float, speed: float) -> None:
+        accel = float(action[0]) * self.half_range
+        if self.last_accel is not None:
+            self.jerk_sum += abs(accel - self.last_accel) / self.dt
+        self.last_accel = accel
+        self.ret += reward
+        self.length += 1
+        self.speed_sum += speed
+
+    def finish(self, crashed: bool) -> EpisodeStats:
+        stats = EpisodeStats(self.ret, self.length, crashed, self.speed_sum / max(self.length, 1),
+                             self.jerk_sum / max(self.length - 1, 1))
+        self.reset()
+        return stats
+
+
+def episode_tracker(env: PomdpEnv, cfg: RunConfig) -> EpisodeTracker:
+    accel_range = getattr(env.env.unwrapped.action_type, "acceleration_range", (-5.0, 5.0))
+    return EpisodeTracker(cfg.env.policy_frequency, tuple(accel_range))
+
+
+class EnvLoop:
+    """Steps one POMDP env with the alternating-actor protocol; one transition per call.
+
+    It remembers the generators' state at the start of the current episode and the actions
+    taken since: that is its checkpoint, since the simulation is deterministic given both.
+    """
+
+    def __init__(self, env: PomdpEnv, policy: ActingPolicy, cfg: RunConfig):
+        self.env, self.policy, self.guided = env, policy, cfg.sac.guided
+        self.tracker = episode_tracker(env, cfg)
+        self.steps = 0
+        self._new_episode(first=True)
+
+    def _new_episode(self, first: bool = False) -> None:
+        # the first reset seeds the generators: a new loop on the same seed starts there too
+        self.episode_start = None if first else self.env.rng_state()
+        self.state, self.history = self.env.reset()
+        self.episode_actions: list[np.ndarray] = []
+
+    def state_dict(self) -> dict:
+        """The episode's starting generator states and actions so far, and the step count."""
+        return {"steps": self.steps, "episode_start": self.episode_start,
+                "actions": np.asarray(self.episode_actions, dtype=np.float32).reshape(-1, ACTION_DIM)}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Re-simulate the checkpointed episode up to where it was (same env, same config)."""
+        if state["episode_start"] is not None:
+            self.env.set_rng_state(state["episode_start"])
+            self.state, self.history = self.env.reset()
+        self.tracker.reset()
+        self.episode_start, self.episode_actions = state["episode_start"], []
+        for action in np.asarray(state["actions"], dtype=np.float32):
+            out = self.env.step(action)
+            self.tracker.add(action, out.reward, out.speed)
+            self.episode_actions.append(action)
+            self.state, self.history = out.state, out.history
+        self.steps = state["steps"]
+
+    def guiding_turn(self) -> bool:
+        """Whether the next step is the guiding actor's (even steps of a guided method)."""
+        return self.guided and self.steps % 2 == 0
+
+    def step(self) -> tuple[dict[str, np.ndarray | float], EpisodeStats | None]:
+        """Act, step the env, and return the transition (and the episode's stats if it ended)."""
+        use_guiding = self.guiding_turn()
+        action = self.policy.act(self.history, self.state if use_guiding else None)
+        out = self.env.step(action)
+        transition: dict[str, np.ndarray | float] = {
+            "history": self.history, "action": action.astype(np.float32), "reward": out.reward,
+            "terminal": float(out.terminated), "next_history": out.history,
+        }
+        if self.guided:
+            transition.update(state=self.state, next_state=out.state)
+        self.tracker.add(action, out.reward, out.speed)
+        self.episode_actions.append(transition["action"])
+        self.steps += 1
+        finished = None
+        if out.terminated or out.truncated:
+            finished = self.tracker.finish(out.crashed)
+            self._new_episode()
+        else:
+            self.state, self.history = out.state, out.history
+        return transition, finished
+
+
+@dataclass
+class EvalResult:
+    """The deterministic control actor over a set of evaluation episodes."""
+
+    mean_return: float
+    std_return: float
+    collision_rate: float
+    mean_speed: float
+    mean_length: float
+    mean_abs_jerk: float
+    returns: list[float]
+
+
+def evaluate(policy: ActingPolicy, env: PomdpEnv, cfg: RunConfig, base_seed: int,
+             scene: SceneLogger | None = None, label: int = 0) -> EvalResult:
+    """Run `train.eval_episodes` episodes of the deterministic control actor on o_t only.
+
+    Episode i is seeded `base_seed + i` (traffic, occlusion and noise), so every checkpoint of a
+    run is scored on the same scenarios. With `scene`, the first episode is logged as a driving
+    scene of the evaluation at env step `label`.
+    """
+    tracker = episode_tracker(env, cfg)
+    episodes: list[EpisodeStats] = []
+    for i in range(cfg.train.eval_episodes):
+        _, history = env.reset(seed=base_seed + i)
+        logging = scene is not None and i == 0
+        if logging:
+            scene.begin(env, label)
+        while True:
+            action = policy.act(history, deterministic=True)
+            out = env.step(action)
+            if logging:
+                scene.frame(env, action, out)
+            tracker.add(action, out.reward, out.speed)
+            history = out.history
+            if out.terminated or out.truncated:
+                episodes.append(tracker.finish(out.crashed))
+                break
+        if logging:
+            scene.end()
+    returns = [e.episode_return for e in episodes]
+    return EvalResult(
+        mean_return=float(np.mean(returns)), std_return=float(np.std(returns)),
+        collision_rate=float(np.mean([e.crashed for e in episodes])),
+        mean_speed=float(np.mean([e.mean_speed for e in episodes])),
+        mean_length=float(np.mean([e.length for e in episodes])),
+        mean_abs_jerk=float(np.mean([e.mean_abs_jerk for e in episodes])),
+        returns=returns)

@@ -1,0 +1,215 @@
+"""What the rerun viewer shows of a run: the blueprint (tabs of views over the whole run), the
+name and colour of every scalar series, and the text panel that explains lambda_t and u_t.
+
+Rerun 0.41 plots have no axis titles: each view's name says what its y axis is, in its unit;
+the x axis is the env step. Every time-series view spans env steps 0..total_steps (view range
+and visible range), so the panels line up whatever the time cursor. A file opens paused, a
+live stream follows.
+"""
+
+from __future__ import annotations
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from common.config import RunConfig
+
+TIMELINE = "env_step"
+SCENE_TIMELINE = "scene_frame"  # the driving scene's own timeline (common.telemetry.scene)
+WARMUP_SCHEDULES = ("adaptive", "threshold")  # the schedules that calibrate over W steps
+BOUNDED_SCHEDULES = ("adaptive", "threshold", "linear")  # lambda_t in [lambda_min, lambda_max]
+
+BLUE, ORANGE, GREEN, RED, PURPLE = (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)
+GREY, LIGHT_BLUE, BROWN, PINK = (150, 150, 150), (130, 180, 230), (140, 86, 75), (227, 119, 194)
+ACTOR_COLOURS = [(120, 120, 120), (188, 189, 34), (23, 190, 207), BROWN, PINK]
+
+# entity -> (kind, legend name, colour); "points" series are drawn as dots, "lines" as lines
+SERIES: dict[str, tuple[str, str, tuple[int, int, int]]] = {
+    "/returns/eval": ("lines", "eval mean return", BLUE),
+    "/returns/eval_min": ("lines", "eval min", LIGHT_BLUE),
+    "/returns/eval_max": ("lines", "eval max", LIGHT_BLUE),
+    "/eval/collision_rate": ("lines", "eval collision rate", RED),
+    "/eval/mean_speed": ("lines", "eval mean speed [m/s]", GREEN),
+    "/eval/mean_abs_jerk": ("lines", "eval mean |jerk| [m/s^3]", PURPLE),
+    "/guidance/lambda": ("lines", "lambda_t (schedule)", BLUE),
+    "/guidance/lambda_used": ("lines", "lambda_t used by the learner", ORANGE),
+    "/guidance/lambda_min": ("lines", "lambda_min", GREY),
+    "/guidance/lambda_max": ("lines", "lambda_max", GREY),
+    "/guidance/warmup_end": ("lines", "end of warmup (W)", RED),
+    "/guidance/normalised_u": ("lines", "clip((u-u_lo)/(u_hi-u_lo), 0, 1)", PURPLE),
+    "/disagreement/log10_u": ("lines", "log10 u_t", PURPLE),
+    "/disagreement/log10_u_lo": ("lines", "log10 u_lo (P10 of warmup)", GREEN),
+    "/disagreement/log10_u_hi": ("lines", "log10 u_hi (P90 of warmup)", RED),
+    "/disagreement/log10_tau": ("lines", "log10 tau (warmup median)", RED),
+    "/loss/critic_loss": ("lines", "critic loss", RED),
+    "/loss/q_mean": ("lines", "mean Q", BLUE),
+    "/loss/guiding_loss": ("lines", "guiding actor loss", GREEN),
+    "/loss/control_loss": ("lines", "control actor loss", ORANGE),
+    "/loss/distill_loss": ("lines", "distillation D loss", PURPLE),
+    "/loss/distill_gap": ("lines", "||pi_c - D||^2", BROWN),
+    "/loss/ensemble_loss": ("lines", "ensemble MSE", PURPLE),
+    "/loss/control_entropy": ("lines", "control actor entropy [nats]", ORANGE),
+    "/alpha/control": ("lines", "alpha control", ORANGE),
+    "/alpha/guiding": ("lines", "alpha guiding", GREEN),
+    "/throughput/env_steps_per_s": ("lines", "env steps/s", BLUE),
+    "/throughput/updates_per_s": ("lines", "updates/s", ORANGE),
+    "/throughput/policy_lag": ("lines", "policy lag [updates]", RED),
+    "/throughput/lambda_lag": ("lines", "lambda lag [env steps]", PURPLE),
+    "/scene/reward": ("lines", "reward", BLUE),
+    "/scene/action/acceleration": ("lines", "action: acceleration [-1, 1]", ORANGE),
+    "/scene/action/steering": ("lines", "action: steering [-1, 1]", GREEN),
+}
+# per-process series: entity prefix -> (kind, legend name prefix)
+SERIES_PREFIXES = {"/returns/episode": ("points", "episode return"),
+                   "/episodes/crashed": ("points", "training episode crashed (0/1)")}
+
+
+def series_style(entity: str) -> rr.SeriesLines | rr.SeriesPoints | None:
+    """The static legend name and colour of a scalar entity (None: the viewer's defaults)."""
+    entity = "/" + entity.lstrip("/")
+    if entity in SERIES:
+        kind, name, colour = SERIES[entity]
+    else:
+        for prefix, (kind, label) in SERIES_PREFIXES.items():
+            if entity == prefix or entity.startswith(prefix + "/"):
+                who = entity[len(prefix) + 1:] or "serial"
+                index = int(who.rsplit("-", 1)[-1]) if who[-1:].isdigit() else 0
+                name, colour = f"{label}, {who}", ACTOR_COLOURS[index % len(ACTOR_COLOURS)]
+                break
+        else:
+            return None
+    if kind == "points":
+        return rr.SeriesPoints(names=name, colors=colour, marker_sizes=2.0)
+    # no averaging of values that share a pixel: the warmup marker is two values at one step
+    return rr.SeriesLines(names=name, colors=colour, widths=1.5, aggregation_policy="Off")
+
+
+def _series(name: str, contents: list[str], total: int, legend: str | None = "RightTop",
+            y_range: tuple[float, float] | None = None) -> rrb.TimeSeriesView:
+    """A time-series view over env steps 0..total; `legend` None: no legend (one series)."""
+    return rrb.TimeSeriesView(
+        name=name, origin="/", contents=contents,
+        axis_x=rrb.TimeAxis(view_range=rr.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(seq=0),
+            end=rrb.TimeRangeBoundary.absolute(seq=total))),
+        axis_y=rrb.ScalarAxis(range=y_range) if y_range else None,
+        plot_legend=rrb.PlotLegend(corner=legend) if legend else rrb.PlotLegend(visible=False),
+        time_ranges=[rrb.VisibleTimeRange(
+            TIMELINE, start=rrb.TimeRangeBoundary.absolute(seq=0),
+            end=rrb.TimeRangeBoundary.absolute(seq=total))])
+
+
+def about_text(cfg: RunConfig) -> str:
+    """Markdown for the text panel: what lambda_t and u_t are, and this run's config."""
+    g, tr = cfg.guidance, cfg.train
+    if g.mode == "adaptive":
+        schedule = (f"adaptive (Eq. 5): lambda_t = {g.lambda_min} + ({g.lambda_max} - "
+                    f"{g.lambda_min}) clip((u_t - u_lo)/(u_hi - u_lo), 0, 1) after a warmup of "
+                    f"W = {g.warmup_steps} steps at lambda_max; u_lo, u_hi are the "
+                    f"P{g.low_percentile:g} and P{g.high_percentile:g} of the warmup's u_t")
+    elif g.mode == "threshold":
+        schedule = (f"threshold: lambda_max = {g.lambda_max} when u_t > tau (the median u_t of "
+                    f"the W = {g.warmup_steps} warmup steps), else lambda_min = {g.lambda_min}")
+    elif g.mode == "linear":
+        schedule = f"linear decay from {g.lambda_max} to {g.lambda_min} over the run"
+    elif g.mode == "fixed":
+        schedule = f"fixed at {g.lambda_fixed}"
+    else:
+        schedule = "none (vanilla SAC: no guiding actor, no distillation)"
+    ensemble = (f"N = {cfg.ensemble.num_members} forward models predicting the next "
+                f"{'observation' if cfg.ensemble.target == 'obs' else 'state'}"
+                if cfg.ensemble.enabled else "none")
+    return f"""# Run {cfg.run_id}
+
+**method** {cfg.method} · **POMDP level** {cfg.pomdp.level} (noise sigma {cfg.pomdp.sigma:g},
+occlusion p {cfg.pomdp.p_occlude:g}, {cfg.pomdp.occlusion_mode}) · **env** {cfg.env.env_id}
+· **seed** {tr.seed} · **steps** {tr.total_steps}
+
+**K** = {cfg.pomdp.history_length} observations in h_t · **N**: {ensemble} ·
+**W** = {g.warmup_steps} warmup steps · eval every {tr.eval_every} steps over {tr.eval_episodes} episodes
+
+## u_t, the ensemble disagreement (paper Eq. 4)
+
+u_t = 2/(N(N-1)) sum_(i<j) ||f_i(h_t, a_t) - f_j(h_t, a_t)||^2: how much the N forward models
+disagree about the next observation. High where the agent has little experience.
+
+## lambda_t, the weight of the distillation term (paper Eq. 5)
+
+The control actor minimises its SAC loss plus lambda_t ||pi_c(h_t) - D(h_t)||^2. This run's
+schedule: {schedule}. The *guidance* panel shows lambda_t beside the normalised disagreement
+it is a linear function of; *disagreement* shows log10 u_t against u_lo and u_hi.
+
+## The driving scene
+
+Tab *driving scene*, timeline `{SCENE_TIMELINE}`: the first episode of every evaluation, ego
+in green, the 4 observed neighbours' true boxes in blue (grey when occluded) and what the
+control actor observes of them in orange.
+"""
+
+
+def blueprint(cfg: RunConfig, live: bool) -> rrb.Blueprint:
+    """The run's layout: the story first (returns, guidance, disagreement, eval metrics, text),
+    then losses, throughput and the driving scene."""
+    total, g = cfg.train.total_steps, cfg.guidance
+    lam_top = max(g.lambda_max, g.lambda_fixed) * 1.1 or 1.0
+    story = rrb.Horizontal(
+        rrb.Vertical(
+            _series("returns per episode (training actors) and eval mean, min, max",
+                    ["/returns/episode/**", "/returns/eval", "/returns/eval_min",
+                     "/returns/eval_max"], total, legend="LeftTop"),
+            rrb.Horizontal(
+                _series("lambda_t (blue; learner's: orange) between lambda_min and lambda_max "
+                        "(grey); end of warmup (red)", ["/guidance/**",
+                        "- /guidance/normalised_u"], total, legend=None,
+                        y_range=(-0.02, lam_top)),
+                _series("normalised disagreement clip((u-u_lo)/(u_hi-u_lo), 0, 1) (purple); "
+                        "end of warmup (red)", ["/guidance/normalised_u",
+                                                "/guidance/warmup_end"], total, legend=None,
+                        y_range=(-0.02, 1.05))),
+            _series("log10 disagreement u_t (Eq. 4) with u_lo and u_hi",
+                    ["/disagreement/**"], total, legend="LeftBottom"),
+            rrb.Horizontal(
+                _series("eval collision rate (fraction of episodes, red); training episodes "
+                        "that crashed (1) or not (0), grey dots",
+                        ["/eval/collision_rate", "/episodes/crashed/**"], total, legend=None,
+                        y_range=(-0.05, 1.05)),
+                _series("eval mean speed [m/s]", ["/eval/mean_speed"], total, legend=None),
+                _series("eval mean |jerk| [m/s^3]", ["/eval/mean_abs_jerk"], total,
+                        legend=None)),
+            row_shares=[3, 2, 2, 2]),
+        rrb.TextDocumentView(origin="/about", name="what lambda_t and u_t are; this run"),
+        column_shares=[4, 1], name="story")
+    losses = rrb.Grid(
+        _series("critic loss and mean Q", ["/loss/critic_loss", "/loss/q_mean"], total,
+                legend="LeftTop"),  # Q rises to the right
+        _series("actor losses", ["/loss/guiding_loss", "/loss/control_loss"], total),
+        _series("distillation: D loss and ||pi_c - D||^2",
+                ["/loss/distill_loss", "/loss/distill_gap"], total),
+        _series("ensemble forward-model MSE", ["/loss/ensemble_loss"], total, legend=None),
+        _series("entropy temperatures alpha", ["/alpha/**"], total),
+        _series("control actor entropy [nats]", ["/loss/control_entropy"], total, legend=None),
+        grid_columns=3, name="losses")
+    throughput = rrb.Vertical(
+        _series("throughput [per second]", ["/throughput/env_steps_per_s",
+                                            "/throughput/updates_per_s"], total,
+                legend="RightBottom"),
+        _series("lag: policy [updates], lambda [env steps]",
+                ["/throughput/policy_lag", "/throughput/lambda_lag"], total),
+        name="throughput")
+    scene = rrb.Vertical(
+        rrb.Spatial2DView(origin="/scene/road", name="driving scene (metres, ego frame; switch "
+                          f"the timeline to {SCENE_TIMELINE} to scrub an evaluation episode)",
+                          visual_bounds=rrb.VisualBounds2D(x_range=(-30.0, 90.0),
+                                                           y_range=(-8.0, 20.0))),
+        rrb.Horizontal(
+            rrb.TextDocumentView(origin="/scene/info", name="this frame"),
+            rrb.TimeSeriesView(origin="/scene", contents=["/scene/reward", "/scene/action/**"],
+                               name="reward (blue), acceleration (orange), steering (green) "
+                                    "per frame", plot_legend=rrb.PlotLegend(visible=False)),
+            column_shares=[1, 2]),
+        row_shares=[2, 1], name="driving scene")
+    return rrb.Blueprint(
+        rrb.Tabs(story, losses, throughput, scene, active_tab=0),
+        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE,
+                      play_state="following" if live else "paused"))

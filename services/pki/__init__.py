@@ -1,1 +1,0 @@
-"""Certificates for a run across machines (`make certs`)."""
