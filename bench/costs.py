@@ -17,7 +17,8 @@ from common.run.acting import ActingPolicy, EnvLoop
 from common.run.builder import make_training_learner
 from common.config import RunConfig
 from common.algo.ensemble import DisagreementEnsemble
-from common.algo.gsac import to_tensors, transition_columns
+from common.algo.gsac import to_tensors
+from common.algo.transitions import replay_columns
 from common.env.pomdp import PomdpEnv
 from common.algo.replay import ReplayBuffer
 
@@ -37,7 +38,7 @@ def measure_costs(cfg: RunConfig, env_steps: int = 400, updates: int = 200,
     torch.manual_seed(0)
     torch.set_num_threads(1)
     loop = EnvLoop(PomdpEnv(cfg.env, cfg.pomdp, 0), ActingPolicy.fresh(cfg), cfg)
-    replay = ReplayBuffer(max(env_steps, cfg.sac.batch_size), transition_columns(cfg), 0)
+    replay = ReplayBuffer(max(env_steps, cfg.sac.batch_size), replay_columns(cfg), 0)
     rows: list[dict] = []
 
     def env_step() -> None:

@@ -14,7 +14,8 @@ import torch
 from torch import nn
 
 from common.algo import losses
-from common.config import ACTION_DIM, RunConfig
+from common.config import RunConfig
+from common.env.spec import dims
 from common.algo.gsac import Temperature
 from common.algo.networks import DistillationNet, SquashedGaussianActor, TwinCritic
 
@@ -49,20 +50,21 @@ class ReferenceGSACLearner:
         sac = cfg.sac
         self.cfg = cfg
         self.guided = sac.guided
-        s_dim, h_dim = cfg.env.state_dim, cfg.history_dim
+        widths = dims(cfg)
+        s_dim, h_dim, a_dim = widths.state, widths.history, widths.action
         net = dict(hidden=sac.hidden_size, layers=sac.num_layers)
         critic_in = s_dim if self.guided else h_dim
 
-        self.control = SquashedGaussianActor(h_dim, ACTION_DIM, **net)
-        self.critic = TwinCritic(critic_in, ACTION_DIM, **net)
+        self.control = SquashedGaussianActor(h_dim, a_dim, **net)
+        self.critic = TwinCritic(critic_in, a_dim, **net)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.control_temp = Temperature(sac.init_alpha, -float(ACTION_DIM))
+        self.control_temp = Temperature(sac.init_alpha, -float(a_dim))
         modules: dict[str, nn.Module] = {"control": self.control, "critic": self.critic,
                                          "control_temp": self.control_temp}
         if self.guided:
-            self.guiding = SquashedGaussianActor(s_dim, ACTION_DIM, **net)
-            self.distill = DistillationNet(h_dim, ACTION_DIM, **net)
-            self.guiding_temp = Temperature(sac.init_alpha, -float(ACTION_DIM))
+            self.guiding = SquashedGaussianActor(s_dim, a_dim, **net)
+            self.distill = DistillationNet(h_dim, a_dim, **net)
+            self.guiding_temp = Temperature(sac.init_alpha, -float(a_dim))
             modules.update(guiding=self.guiding, distill=self.distill,
                            guiding_temp=self.guiding_temp)
         self.optimizers = {name: torch.optim.Adam(m.parameters(), lr=sac.lr, fused=True)

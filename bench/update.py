@@ -34,7 +34,8 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from bench.reference_gsac import ReferenceGSACLearner
 from common.config import RunConfig, preset
-from common.algo.gsac import GSACLearner, to_tensors, transition_columns
+from common.algo.gsac import GSACLearner, to_tensors
+from common.algo.transitions import replay_columns
 from common.algo.manual_gsac import ManualGradientGSACLearner
 
 OUT = Path("bench-results")
@@ -57,7 +58,7 @@ def fixed_batch(cfg: RunConfig, batch: int, seed: int = 0) -> dict[str, torch.Te
     """One random minibatch with the method's replay columns."""
     rng = np.random.default_rng(seed)
     arrays = {k: rng.normal(size=(batch, *shape)).astype(np.float32)
-              for k, shape in transition_columns(cfg).items()}
+              for k, shape in replay_columns(cfg).items()}
     arrays["terminal"] = (rng.random(batch) < 0.05).astype(np.float32)
     return to_tensors(arrays)
 

@@ -33,6 +33,7 @@ from typing import Any, Callable
 import numpy as np
 
 from common.config import RunConfig, preset
+from common.env.spec import dims as env_dims
 from experiments import paper
 from experiments.grids import ALL_METHODS, PAPER_LEVELS, PAPER_SEEDS
 from experiments.runs import LAST_N, LambdaActivity, Run, scan
@@ -282,7 +283,8 @@ def driving_cell(runs: list[Run]) -> str:
 
 def ensemble_params(cfg: RunConfig) -> int:
     e = cfg.ensemble
-    dims = [cfg.history_dim + 2] + [e.hidden_size] * e.num_layers + [cfg.env.state_dim]
+    widths = env_dims(cfg)
+    dims = [widths.history + widths.action] + [e.hidden_size] * e.num_layers + [widths.state]
     return e.num_members * sum(a * b + b for a, b in zip(dims[:-1], dims[1:]))
 
 

@@ -11,16 +11,18 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 import torch
 
 from common.run import checkpoint
 from common.security import logins
 from common.run import rundir
-from common.bus import wire
+from common.algo.guidance import schedule_class
+from common.bus import codec, wire
+from common.bus.bounds import ValueBounds
+from common.env.limits import observation_bound, reward_range, state_bound
 from common.run.acting import ActingPolicy
 from common.bus.session import DEFAULT_ENDPOINT, Node, open_session
-from common.config.cli import add_config_arguments, parse_config
+from common.run.cli import add_config_arguments, parse_config
 from common.config import ConfigError, RunConfig, config_differences, lookup
 from common.bus.keys import Keys
 from common.telemetry.metrics import MetricsWriter
@@ -44,29 +46,23 @@ def service_parser(prog: str, description: str) -> argparse.ArgumentParser:
     return parser
 
 
-def weight_shapes(cfg: RunConfig) -> dict[str, tuple[int, ...]]:
-    """Names and shapes of the published policy tensors."""
-    return {k: tuple(v.shape) for k, v in policy_state(ActingPolicy.fresh(cfg)).items()}
+def value_bounds(cfg: RunConfig) -> ValueBounds:
+    """The limits of a run's message values, from its env and its schedule."""
+    return ValueBounds(observation=observation_bound(cfg.env, cfg.pomdp), state=state_bound(cfg.env),
+                       reward=reward_range(cfg.env),
+                       lam=schedule_class(cfg.guidance).lambda_range(cfg.guidance))
 
 
-def policy_state(policy: ActingPolicy) -> dict[str, torch.Tensor]:
-    modules = {"control": policy.control, "guiding": policy.guiding}
-    return {f"{name}.{k}": v for name, m in modules.items() if m is not None
-            for k, v in m.state_dict().items()}
+def run_schemas(cfg: RunConfig, with_weights: bool = True) -> wire.Schemas:
+    """Every schema of a run (`with_weights` false: no weight shapes, for a process that never
+    reads weights and so need not build the networks)."""
+    shapes = codec.array_shapes(ActingPolicy.fresh(cfg).modules()) if with_weights else {}
+    return wire.Schemas(cfg, shapes, value_bounds(cfg))
 
 
-def policy_arrays(policy: ActingPolicy) -> dict[str, np.ndarray]:
-    """`policy`'s weights as published (the learner's weights and eval snapshots)."""
-    return {k: v.detach().numpy() for k, v in policy_state(policy).items()}
-
-
-def load_policy_state(policy: ActingPolicy, arrays: dict[str, Any], version: int) -> None:
-    """Copy published weights (already validated against `weight_shapes`) into `policy`."""
-    for name, module in (("control", policy.control), ("guiding", policy.guiding)):
-        if module is not None:
-            prefix = f"{name}."
-            module.load_state_dict({k[len(prefix):]: torch.from_numpy(v.copy())
-                                    for k, v in arrays.items() if k.startswith(prefix)})
+def load_policy_weights(policy: ActingPolicy, arrays: dict[str, Any], version: int) -> None:
+    """Copy published weights (validated by the weights schema) into `policy`, at `version`."""
+    codec.load_module_arrays(policy.modules(), arrays)
     policy.version = version
 
 
@@ -121,7 +117,7 @@ class ServiceContext:
             except ConfigError as exc:
                 print(f"config error: {self.name}: {exc}", file=sys.stderr, flush=True)
                 raise SystemExit(2) from None
-        self.schemas = wire.Schemas(cfg, weight_shapes(cfg))
+        self.schemas = run_schemas(cfg)
         self._status = status
         self.started = time.monotonic()
         self.node = Node(self.session, self.keys, service, self.instance, self.status)

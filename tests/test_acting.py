@@ -9,6 +9,7 @@ from common.run.acting import ActingPolicy, EnvLoop, evaluate
 from common.run.builder import make_initial_policy
 from common.config import preset
 from common.env.pomdp import PomdpEnv
+from common.env.spec import dims
 
 
 class RecordingPolicy(ActingPolicy):
@@ -65,8 +66,8 @@ def test_act_picks_pi_g_on_the_state_and_pi_c_on_the_history():
     cfg = preset("bagsac").validate()
     policy = make_initial_policy(cfg)
     rng = np.random.default_rng(0)
-    h = rng.normal(size=cfg.history_dim).astype(np.float32)
-    s = rng.normal(size=cfg.env.state_dim).astype(np.float32)
+    h = rng.normal(size=dims(cfg).history).astype(np.float32)
+    s = rng.normal(size=dims(cfg).state).astype(np.float32)
     with torch.no_grad():
         want_c = policy.control.deterministic(torch.from_numpy(h)[None])[0].numpy()
         want_g = policy.guiding.deterministic(torch.from_numpy(s)[None])[0].numpy()

@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from common.config.cli import add_config_arguments, config_from_args
+from common.run.cli import add_config_arguments, config_from_args
 from common.config import PRESETS, ConfigError, RunConfig, from_dict, preset, set_field
 
 import argparse
@@ -98,10 +98,10 @@ def test_cli_prints_one_line_and_exits_2():
 
 
 def test_accelerated_mode_is_refused_on_another_highway_env(monkeypatch):
-    from common import config
+    from common.env import spec
     from common.env.pomdp import make_highway
 
-    monkeypatch.setattr(config, "highway_env_version", lambda: "1.10.1")
+    monkeypatch.setattr(spec, "highway_env_version", lambda: "1.10.1")
     with pytest.raises(ConfigError) as info:
         parse([])
     message = str(info.value)

@@ -10,11 +10,12 @@ from common.algo import losses
 
 from common.config import preset
 from common.algo.ensemble import DisagreementEnsemble
+from common.env.spec import dims
 
 
 def transitions(n, rng, scale=1.0):
     cfg = preset("bagsac").validate()
-    h = (rng.normal(size=(n, cfg.history_dim)) * scale).astype(np.float32)
+    h = (rng.normal(size=(n, dims(cfg).history)) * scale).astype(np.float32)
     a = rng.uniform(-1, 1, size=(n, 2)).astype(np.float32)
     next_state = rng.normal(size=(n, 25)).astype(np.float32)
     next_history = np.concatenate([h[:, 25:], 0.5 * h[:, -25:] + 0.1 * a[:, :1]], axis=1)
@@ -73,7 +74,7 @@ def test_each_member_trains_on_its_own_minibatch(rng):
     ens.train_step()
     (x,) = inputs
     n, b = cfg.ensemble.num_members, cfg.ensemble.batch_size
-    assert x.shape == (n, b, cfg.history_dim + 2)
+    assert x.shape == (n, b, dims(cfg).history + 2)
     batches = [{tuple(row) for row in member.tolist()} for member in x]
     assert all(batches[i] != batches[j] for i in range(n) for j in range(i + 1, n))
 

@@ -20,6 +20,7 @@ from common.algo.gsac import FusedAdam, GSACLearner
 from common.algo.manual_gsac import (CriticPass, ManualGradientGSACLearner, Sample,
                                 adam_in_torch_ops, linears, mlp_backward, mlp_forward)
 from common.algo.networks import SquashedGaussianActor
+from common.env.spec import dims
 from tests.test_fast_update import MODULES
 
 UPDATES = 20
@@ -129,7 +130,7 @@ def test_a_tie_between_the_critics_splits_the_gradient_as_torch_min_does():
     cfg = preset("bagsac").validate()
     torch.manual_seed(0)
     critic = ManualGradientGSACLearner(cfg).critic
-    x, a = torch.randn(8, cfg.env.state_dim), torch.rand(8, 2) * 2 - 1
+    x, a = torch.randn(8, dims(cfg).state), torch.rand(8, 2) * 2 - 1
     a_req = a.clone().requires_grad_(True)
     q1, q2 = critic(x, a_req)
     d1, d2 = (torch.autograd.grad(q.sum(), a_req, retain_graph=True)[0] for q in (q1, q2))

@@ -8,7 +8,8 @@ import torch
 
 from common.algo import losses
 from common.config import preset
-from common.algo.gsac import GSACLearner, to_tensors, transition_columns
+from common.algo.gsac import GSACLearner, to_tensors
+from common.algo.transitions import replay_columns
 from common.algo.networks import BatchedEnsemble, SquashedGaussianActor, mlp
 
 
@@ -113,7 +114,7 @@ def test_distillation_and_temperature_losses_leave_their_targets_alone():
 def fake_batch(cfg, n=32, seed=0):
     rng = np.random.default_rng(seed)
     batch = {k: rng.normal(size=(n, *shape)).astype(np.float32)
-             for k, shape in transition_columns(cfg).items()}
+             for k, shape in replay_columns(cfg).items()}
     batch["terminal"] = (rng.random(n) < 0.1).astype(np.float32)
     return batch
 

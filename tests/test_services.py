@@ -15,7 +15,9 @@ from common.run.acting import ActingPolicy, EvalResult
 from common.config import GuidanceConfig, preset
 from common.algo.guidance import AdaptiveLambda
 from common.algo.rate import UpdateRatio
-from services.context import load_policy_state, policy_arrays, weight_shapes
+from common.env.spec import dims
+from common.bus import codec
+from services.context import load_policy_weights, run_schemas
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
 from services.ensemble.service import LOST_AFTER_S, lost_rows, missed_rows, score_rows
 from services.learner.service import (FINAL_EVAL_TIMEOUT_S, insert_room, lambda_too_old,
@@ -129,7 +131,7 @@ def test_an_eval_is_labelled_with_its_snapshots_env_step_and_version():
                         mean_length=30.0, mean_abs_jerk=2.0, returns=[11.0, 14.0])
     scalars, arrays = eval_message({"env_step": 600, "policy_version": 345, "sender": "l"},
                                    result, seconds=3.0)
-    schemas = wire.Schemas(preset("bagsac").validate(), {})
+    schemas = run_schemas(preset("bagsac").validate(), with_weights=False)
     msg = wire.decode(wire.encode(schemas.eval, {"sender": "actor-eval", **scalars}, arrays),
                       schemas.eval)
     assert msg.scalars["env_step"] == 600 and msg.scalars["policy_version"] == 345
@@ -156,13 +158,13 @@ def test_weights_published_by_the_learner_reproduce_its_policy_in_an_actor(metho
     for k in range(3):
         learner.update(fixed_batch(cfg, 32, seed=k), lam=0.1)
     published = ActingPolicy(learner.policy_modules())
-    schemas = wire.Schemas(cfg, weight_shapes(cfg))
+    schemas = run_schemas(cfg)
     payload = wire.encode(schemas.weights, {"sender": "learner-0", "policy_version": learner.updates,
-                                            "env_step": 300}, policy_arrays(published))
+                                            "env_step": 300}, codec.module_arrays(published.modules()))
     actor = builder.make_initial_policy(cfg)  # an actor process: version 0, the initial weights
     rng = np.random.default_rng(0)
-    history = rng.normal(size=cfg.history_dim).astype(np.float32)
-    state = rng.normal(size=cfg.env.state_dim).astype(np.float32) if cfg.sac.guided else None
+    history = rng.normal(size=dims(cfg).history).astype(np.float32)
+    state = rng.normal(size=dims(cfg).state).astype(np.float32) if cfg.sac.guided else None
 
     def actions(policy):
         out = [policy.act(history, deterministic=True)]
@@ -174,7 +176,7 @@ def test_weights_published_by_the_learner_reproduce_its_policy_in_an_actor(metho
 
     assert not all(np.array_equal(a, b) for a, b in zip(actions(actor), actions(published)))
     newest = newest_weights([wire.decode(payload, schemas.weights)], actor.version)
-    load_policy_state(actor, newest.arrays, newest.scalars["policy_version"])
+    load_policy_weights(actor, newest.arrays, newest.scalars["policy_version"])
     assert actor.version == learner.updates == 3
     assert all(np.array_equal(a, b) for a, b in zip(actions(actor), actions(published)))
     for name, module in learner.policy_modules().items():

@@ -11,14 +11,15 @@ import pytest
 import zenoh
 
 from common.bus import wire
-from common.bus.bounds import lambda_range, reward_range
+from common.algo.guidance import schedule_class
+from common.env.limits import reward_range
 from common.bus.session import LOG_BURST, MAX_DROP_BUCKETS, OTHER_KEYS, UNKNOWN_SENDER, DropLog, Node, \
     client_config
 from common.config import preset
 from common.bus.bounds import actor_share
 from common.bus.intake import Intake
 from common.bus.keys import Keys
-from services.context import weight_shapes
+from services.context import run_schemas
 
 PORT = 18660 + os.getpid() % 100
 
@@ -30,7 +31,7 @@ def cfg():
 
 @pytest.fixture(scope="module")
 def schemas(cfg):
-    return wire.Schemas(cfg, weight_shapes(cfg))
+    return run_schemas(cfg)
 
 
 def batch(n=4, **changes):
@@ -82,9 +83,9 @@ def test_bounds_follow_the_env_and_the_method(cfg):
     raw = preset("bagsac")
     raw.env.highway_config = {"normalize_reward": False}
     assert reward_range(raw.env) == (-1.0, 0.5)  # collision -1; lane 0.1 + speed 0.4
-    assert lambda_range(cfg.guidance) == (0.01, 0.5)
-    assert lambda_range(preset("fixed").guidance) == (0.01, 0.01)
-    assert lambda_range(preset("sac").guidance) == (0.0, 0.0)
+    assert schedule_class(cfg.guidance).lambda_range(cfg.guidance) == (0.01, 0.5)
+    assert schedule_class(preset("fixed").guidance).lambda_range(preset("fixed").guidance) == (0.01, 0.01)
+    assert schedule_class(preset("sac").guidance).lambda_range(preset("sac").guidance) == (0.0, 0.0)
 
 
 def test_drop_counts_and_log_lines_stay_bounded_under_fresh_sender_names(capsys):

@@ -9,7 +9,8 @@ import torch
 
 from common.run.acting import ActingPolicy, EnvLoop
 from common.config import EnvConfig, preset
-from common.algo.gsac import GSACLearner, to_tensors, transition_columns
+from common.algo.gsac import GSACLearner, to_tensors
+from common.algo.transitions import replay_columns
 from common.env.pomdp import PomdpEnv
 
 
@@ -43,14 +44,14 @@ def rollout_and_update(method, env_cls, steps=80):
 
 
 def test_vanilla_columns_hold_no_state():
-    assert not {"state", "next_state"} & transition_columns(preset("sac").validate()).keys()
-    assert {"state", "next_state"} <= transition_columns(preset("gsac").validate()).keys()
+    assert not {"state", "next_state"} & replay_columns(preset("sac").validate()).keys()
+    assert {"state", "next_state"} <= replay_columns(preset("gsac").validate()).keys()
 
 
 def test_vanilla_sac_acts_and_learns_identically_when_the_state_is_garbage():
     cfg, clean_rows, clean_params = rollout_and_update("sac", PomdpEnv)
     _, garbage_rows, garbage_params = rollout_and_update("sac", GarbageStateEnv)
-    assert clean_rows[0].keys() == transition_columns(cfg).keys()
+    assert clean_rows[0].keys() == replay_columns(cfg).keys()
     for a, b in zip(clean_rows, garbage_rows):
         assert all(np.array_equal(a[k], b[k]) for k in a)
     assert all(torch.equal(a, b) for a, b in zip(clean_params, garbage_params))

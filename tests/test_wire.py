@@ -9,13 +9,15 @@ import pytest
 from common.bus import wire
 from common.bus.session import DropLog
 from common.config import preset
-from services.context import weight_shapes
+from common.bus import codec
+from common.run.acting import ActingPolicy
+from services.context import run_schemas
 
 
 @pytest.fixture(scope="module")
 def schemas():
     cfg = preset("bagsac").validate()
-    return wire.Schemas(cfg, weight_shapes(cfg))
+    return run_schemas(cfg)
 
 
 def transitions(n=4, seed=0):
@@ -58,7 +60,7 @@ def test_transitions_round_trip(schemas):
 
 
 def test_every_schema_round_trips(schemas):
-    shapes = weight_shapes(preset("bagsac").validate())
+    shapes = codec.array_shapes(ActingPolicy.fresh(preset("bagsac").validate()).modules())
     weights = {k: np.ones(v, dtype=np.float32) for k, v in shapes.items()}
     cases = [
         (schemas.weights, {"sender": "l", "policy_version": 5, "env_step": 9}, weights),
@@ -87,7 +89,7 @@ def test_every_schema_round_trips(schemas):
 
 def test_vanilla_schema_has_no_state_columns():
     cfg = preset("sac").validate()
-    s = wire.Schemas(cfg, weight_shapes(cfg))
+    s = run_schemas(cfg)
     assert not {"state", "next_state"} & s.transitions.arrays.keys()
     assert s.transitions.arrays["history"].shape == (wire.BATCH, 25)
     assert not any(k.startswith("guiding.") for k in s.weights.arrays)

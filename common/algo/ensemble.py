@@ -12,8 +12,9 @@ import numpy as np
 import torch
 
 from common.algo import losses
-from common.config import ACTION_DIM, RunConfig
-from common.algo.gsac import FusedAdam
+from common.config import RunConfig
+from common.env.spec import dims
+from common.algo.optim import FusedAdam
 from common.algo.networks import BatchedEnsemble
 from common.algo.replay import ReplayBuffer
 
@@ -24,8 +25,9 @@ class DisagreementEnsemble:
     def __init__(self, cfg: RunConfig, seed: int):
         ens = cfg.ensemble
         self.cfg = cfg
-        self.state_dim = cfg.env.state_dim
-        in_dim = cfg.history_dim + ACTION_DIM
+        widths = dims(cfg)
+        self.state_dim = widths.state
+        in_dim = widths.history + widths.action
         # Members differ only by their random init (paper Sec. 3.3.1), drawn from `seed`.
         self.model = BatchedEnsemble(ens.num_members, in_dim, self.state_dim, ens.hidden_size,
                                      ens.num_layers, generator=torch.Generator().manual_seed(seed))

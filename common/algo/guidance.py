@@ -3,19 +3,57 @@
 A schedule is fed the env step t and (for the ensemble-driven ones) the disagreement u_t, and
 returns lambda_t. Adaptive and threshold hold lambda_max through the warmup of W steps while
 collecting u_t, then calibrate on those values.
+
+Each schedule is one class that names its `guidance.mode` and says what it needs; defining the
+class registers it (`SCHEDULES`), and everything else (config checks, message bounds, the
+viewer's text and lines, the report) asks the registry. A new schedule is one class here plus
+one preset in common/config/presets.py.
 """
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
-from common.config import GuidanceConfig
+from common.config import ConfigError, GuidanceConfig, RunConfig
+
+SCHEDULES: dict[str, type["Schedule"]] = {}  # guidance.mode -> its schedule class
 
 
 class Schedule:
-    """lambda_t as a function of the env step; `needs_disagreement` says whether u_t matters."""
+    """lambda_t as a function of the env step.
 
-    needs_disagreement = False
+    Class attributes: `mode` (its guidance.mode), `needs_disagreement` (u_t drives it: the
+    run needs the ensemble), `guides` (false only for no guidance: vanilla SAC), `bounded`
+    (lambda_t stays in [lambda_min, lambda_max]) and `calibrates` (a warmup of W steps).
+    """
+
+    mode: ClassVar[str]
+    needs_disagreement: ClassVar[bool] = False
+    guides: ClassVar[bool] = True
+    bounded: ClassVar[bool] = False
+    calibrates: ClassVar[bool] = False
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "mode" in cls.__dict__:
+            SCHEDULES[cls.mode] = cls
+
+    @classmethod
+    def from_config(cls, cfg: GuidanceConfig, total_steps: int) -> "Schedule":
+        """The schedule a run's guidance section describes."""
+        return cls(cfg)
+
+    @classmethod
+    def lambda_range(cls, cfg: GuidanceConfig) -> tuple[float, float]:
+        """Every lambda_t the schedule can produce."""
+        return cfg.lambda_min, cfg.lambda_max
+
+    @classmethod
+    def describe(cls, cfg: GuidanceConfig) -> str:
+        """One line on what lambda_t does in this run, for the viewer's text panel."""
+        raise NotImplementedError
 
     def __call__(self, env_step: int, u: float | None = None) -> float:
         raise NotImplementedError
@@ -33,13 +71,40 @@ class Schedule:
 
 
 class NoGuidance(Schedule):
+    mode, guides = "none", False
+
+    def __init__(self, cfg: GuidanceConfig | None = None):
+        pass
+
+    @classmethod
+    def lambda_range(cls, cfg: GuidanceConfig) -> tuple[float, float]:
+        return 0.0, 0.0
+
+    @classmethod
+    def describe(cls, cfg: GuidanceConfig) -> str:
+        return "none (vanilla SAC: no guiding actor, no distillation)"
+
     def __call__(self, env_step: int, u: float | None = None) -> float:
         return 0.0
 
 
 class FixedLambda(Schedule):
+    mode = "fixed"
+
     def __init__(self, value: float):
         self.value = value
+
+    @classmethod
+    def from_config(cls, cfg: GuidanceConfig, total_steps: int) -> "FixedLambda":
+        return cls(cfg.lambda_fixed)
+
+    @classmethod
+    def lambda_range(cls, cfg: GuidanceConfig) -> tuple[float, float]:
+        return cfg.lambda_fixed, cfg.lambda_fixed
+
+    @classmethod
+    def describe(cls, cfg: GuidanceConfig) -> str:
+        return f"fixed at {cfg.lambda_fixed}"
 
     def __call__(self, env_step: int, u: float | None = None) -> float:
         return self.value
@@ -48,8 +113,18 @@ class FixedLambda(Schedule):
 class LinearDecay(Schedule):
     """lambda_t = lambda_max (1 - t/T) + lambda_min t/T, clamped at t = T."""
 
+    mode, bounded = "linear", True
+
     def __init__(self, lambda_min: float, lambda_max: float, total_steps: int):
         self.lambda_min, self.lambda_max, self.total = lambda_min, lambda_max, total_steps
+
+    @classmethod
+    def from_config(cls, cfg: GuidanceConfig, total_steps: int) -> "LinearDecay":
+        return cls(cfg.lambda_min, cfg.lambda_max, total_steps)
+
+    @classmethod
+    def describe(cls, cfg: GuidanceConfig) -> str:
+        return f"linear decay from {cfg.lambda_max} to {cfg.lambda_min} over the run"
 
     def __call__(self, env_step: int, u: float | None = None) -> float:
         frac = min(max(env_step / self.total, 0.0), 1.0)
@@ -59,7 +134,7 @@ class LinearDecay(Schedule):
 class WarmupCalibrated(Schedule):
     """lambda_max for the first W steps while u_t is collected; then `after_warmup(u)`."""
 
-    needs_disagreement = True
+    needs_disagreement = bounded = calibrates = True
 
     def __init__(self, cfg: GuidanceConfig):
         self.cfg = cfg
@@ -94,7 +169,15 @@ class WarmupCalibrated(Schedule):
 class AdaptiveLambda(WarmupCalibrated):
     """Paper Eq. 5: lambda_min + (lambda_max - lambda_min) clip((u - u_lo)/(u_hi - u_lo), 0, 1)."""
 
+    mode = "adaptive"
     u_lo = u_hi = float("nan")
+
+    @classmethod
+    def describe(cls, g: GuidanceConfig) -> str:
+        return (f"adaptive (Eq. 5): lambda_t = {g.lambda_min} + ({g.lambda_max} - "
+                f"{g.lambda_min}) clip((u_t - u_lo)/(u_hi - u_lo), 0, 1) after a warmup of "
+                f"W = {g.warmup_steps} steps at lambda_max; u_lo, u_hi are the "
+                f"P{g.low_percentile:g} and P{g.high_percentile:g} of the warmup's u_t")
 
     def calibrate(self, values: np.ndarray) -> None:
         if values.size == 0:
@@ -116,7 +199,13 @@ class AdaptiveLambda(WarmupCalibrated):
 class ThresholdLambda(WarmupCalibrated):
     """Ablation: lambda_max when u_t > tau (the warmup median), else lambda_min."""
 
+    mode = "threshold"
     tau = float("nan")
+
+    @classmethod
+    def describe(cls, g: GuidanceConfig) -> str:
+        return (f"threshold: lambda_max = {g.lambda_max} when u_t > tau (the median u_t of "
+                f"the W = {g.warmup_steps} warmup steps), else lambda_min = {g.lambda_min}")
 
     def calibrate(self, values: np.ndarray) -> None:
         if values.size == 0:
@@ -131,16 +220,24 @@ class ThresholdLambda(WarmupCalibrated):
         return {"tau": self.tau} if self.calibrated else {}
 
 
+def schedule_class(cfg: GuidanceConfig) -> type[Schedule]:
+    """The schedule class of `cfg.mode`; ConfigError naming guidance.mode when there is none."""
+    try:
+        return SCHEDULES[cfg.mode]
+    except KeyError:
+        raise ConfigError(f"guidance.mode: must be one of {tuple(SCHEDULES)}, got {cfg.mode!r}") from None
+
+
 def make_schedule(cfg: GuidanceConfig, total_steps: int) -> Schedule:
     """The schedule named by `cfg.mode`."""
-    if cfg.mode == "none":
-        return NoGuidance()
-    if cfg.mode == "fixed":
-        return FixedLambda(cfg.lambda_fixed)
-    if cfg.mode == "linear":
-        return LinearDecay(cfg.lambda_min, cfg.lambda_max, total_steps)
-    if cfg.mode == "adaptive":
-        return AdaptiveLambda(cfg)
-    if cfg.mode == "threshold":
-        return ThresholdLambda(cfg)
-    raise ValueError(f"guidance.mode: unknown mode {cfg.mode!r}")
+    return schedule_class(cfg).from_config(cfg, total_steps)
+
+
+def check(cfg: RunConfig) -> None:
+    """ConfigError unless the run's guidance mode exists and the run has what it needs."""
+    schedule = schedule_class(cfg.guidance)
+    if schedule.needs_disagreement and not cfg.ensemble.enabled:
+        raise ConfigError(f"ensemble.enabled: must be true for guidance.mode={schedule.mode}")
+    if schedule.guides != cfg.sac.guided:
+        raise ConfigError("guidance.mode: must be 'none' when sac.guided is false" if not cfg.sac.guided
+                          else f"guidance.mode: must not be {schedule.mode!r} when sac.guided is true")

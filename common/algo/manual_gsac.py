@@ -31,7 +31,9 @@ from torch import nn
 
 from common.algo import losses
 from common.config import ConfigError, RunConfig
-from common.algo.gsac import METRICS, Batch, FusedAdam, GSACLearner, UpdateMetrics, transition_columns
+from common.algo.gsac import METRICS, Batch, GSACLearner, UpdateMetrics
+from common.algo.optim import FusedAdam
+from common.algo.transitions import replay_columns
 from common.algo.networks import LOG_STD_MAX, LOG_STD_MIN, SquashedGaussianActor, TwinCritic
 
 Layers = list[nn.Linear]
@@ -170,7 +172,7 @@ class ManualGradientGSACLearner(GSACLearner):
         if not self.compiled:
             return
         zeros = {k: torch.zeros(self.cfg.sac.batch_size, *shape)
-                 for k, shape in transition_columns(self.cfg).items()}
+                 for k, shape in replay_columns(self.cfg).items()}
         try:
             with torch.random.fork_rng():
                 ManualGradientGSACLearner(self.cfg, compiled=True).update(zeros, 0.0)

@@ -1,49 +1,34 @@
-"""The values a run's messages may carry, from its env and its method: what a receiver checks
-before it trusts a payload (common.bus.wire.Schemas)."""
+"""The values a run's messages may carry: what a receiver checks before it trusts a payload
+(common.bus.wire.Schemas). The limits come from the env and the method; the caller resolves
+them (services.context.value_bounds), so the transport never imports the simulator."""
 
 from __future__ import annotations
 
-import importlib
 import math
+from dataclasses import dataclass
 
-import gymnasium as gym
-import highway_env  # noqa: F401  (registers the highway-* ids)
+from common.config import RunConfig
 
-from common.config import EnvConfig, GuidanceConfig, PomdpConfig, RunConfig
-
-NOISE_SIGMAS = 8.0  # observation noise beyond this many sigma is taken for a forgery (p < 1e-14)
-RAW_BOUND = 1e4  # unnormalised kinematics (metres, m/s): a sanity bound, roads are shorter
-REWARD_TERMS = ("collision_reward", "right_lane_reward", "high_speed_reward", "lane_change_reward")
+COUNT = (0.0, math.inf)
 
 
-def state_bound(env: EnvConfig) -> float:
-    """|feature| of the clean Kinematics state: normalised features are clipped to [-1, 1]."""
-    return 1.0 if env.normalize else RAW_BOUND
+@dataclass(frozen=True)
+class ValueBounds:
+    """Closed intervals of a run's values, by the bound names of common.algo.transitions."""
 
+    observation: float  # |feature| of an observation or history row
+    state: float  # |feature| of the clean state
+    reward: tuple[float, float]
+    lam: tuple[float, float]  # every lambda_t the run's schedule can produce
+    action: tuple[float, float] = (-1.0, 1.0)
 
-def observation_bound(env: EnvConfig, pomdp: PomdpConfig) -> float:
-    """|feature| of a noisy observation (or history) row."""
-    return state_bound(env) + NOISE_SIGMAS * pomdp.sigma
-
-
-def reward_range(env: EnvConfig) -> tuple[float, float]:
-    """highway-env's reward range for this scenario: [0, 1] when normalised, else the sum of
-    the negative and of the positive reward terms."""
-    module, _, name = gym.spec(env.env_id).entry_point.partition(":")
-    config = {**getattr(importlib.import_module(module), name).default_config(), **env.highway_config}
-    if config.get("normalize_reward", False):
-        return 0.0, 1.0
-    terms = [float(config.get(term, 0.0)) for term in REWARD_TERMS]
-    return sum(min(t, 0.0) for t in terms), sum(max(t, 0.0) for t in terms)
-
-
-def lambda_range(guidance: GuidanceConfig) -> tuple[float, float]:
-    """Every lambda_t the run's schedule can produce."""
-    if guidance.mode == "none":
-        return 0.0, 0.0
-    if guidance.mode == "fixed":
-        return guidance.lambda_fixed, guidance.lambda_fixed
-    return guidance.lambda_min, guidance.lambda_max
+    def interval(self, name: str) -> tuple[float, float]:
+        """The interval a bound name stands for."""
+        symmetric = {"observation": self.observation, "state": self.state}
+        if name in symmetric:
+            return -symmetric[name], symmetric[name]
+        fixed = {"reward": self.reward, "action": self.action, "flag": (0.0, 1.0), "count": COUNT}
+        return fixed[name]
 
 
 def actor_share(cfg: RunConfig) -> int:

@@ -19,8 +19,10 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from common.bus.bounds import actor_share, lambda_range, observation_bound, reward_range, state_bound
-from common.config import ACTION_DIM, RunConfig
+from common.algo.transitions import columns as transition_columns, row_shape
+from common.bus.bounds import COUNT, ValueBounds, actor_share
+from common.config import RunConfig
+from common.env.spec import dims
 
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
 BATCH = "B"  # a shape entry that stands for the batch size (same for all arrays of a message)
@@ -165,22 +167,13 @@ CONTROL = Schema("bagsac.control", 1, {"sender": str, "command": str, "reason": 
 class Schemas:
     """Every schema of a run, with shapes and value bounds resolved from its config."""
 
-    def __init__(self, cfg: RunConfig, weight_shapes: dict[str, tuple[int, ...]]):
-        s, h, total = cfg.env.state_dim, cfg.history_dim, cfg.train.total_steps
-        obs, state = observation_bound(cfg.env, cfg.pomdp), state_bound(cfg.env)
-        lam, count, step = lambda_range(cfg.guidance), (0, math.inf), (0, total)
-        columns = {
-            "history": ArraySpec("<f4", (BATCH, h), (-obs, obs)),
-            "action": ArraySpec("<f4", (BATCH, ACTION_DIM), (-1.0, 1.0)),
-            "reward": ArraySpec("<f4", (BATCH,), reward_range(cfg.env)),
-            "terminal": ArraySpec("<f4", (BATCH,), (0.0, 1.0)),
-            "next_history": ArraySpec("<f4", (BATCH, h), (-obs, obs)),
-            "policy_version": ArraySpec("<i8", (BATCH,), count),  # and <= the learner's updates
-            "guided_step": ArraySpec("|u1", (BATCH,), (0, 1)),  # 1: the guiding actor acted
-        }
-        if cfg.sac.guided:
-            columns.update(state=ArraySpec("<f4", (BATCH, s), (-state, state)),
-                           next_state=ArraySpec("<f4", (BATCH, s), (-state, state)))
+    def __init__(self, cfg: RunConfig, weight_shapes: dict[str, tuple[int, ...]],
+                 bounds: ValueBounds):
+        total = cfg.train.total_steps
+        lam, count, step = bounds.lam, COUNT, (0, total)
+        widths = dims(cfg)
+        columns = {c.name: ArraySpec(c.dtype, (BATCH, *row_shape(c, widths)), bounds.interval(c.bound))
+                   for c in transition_columns(cfg)}
         self.transitions = Schema("bagsac.transitions", 1, {"sender": str, "seq": int}, columns,
                                   {"seq": (0, actor_share(cfg))})
         self.episode = Schema("bagsac.episode", 1, {

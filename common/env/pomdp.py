@@ -15,7 +15,8 @@ import highway_env  # noqa: F401  (registers the highway-* ids)
 import numpy as np
 
 from common.env import fastsim
-from common.config import KINEMATIC_FEATURES, EnvConfig, PomdpConfig, check_accelerated
+from common.config import EnvConfig, PomdpConfig
+from common.env.spec import KINEMATIC_FEATURES, check_installed
 
 
 def make_highway(env_cfg: EnvConfig) -> gym.Env:
@@ -35,7 +36,7 @@ def make_highway(env_cfg: EnvConfig) -> gym.Env:
         **env_cfg.highway_config,
     }
     if env_cfg.accelerated:
-        check_accelerated(env_cfg)
+        check_installed(env_cfg)
         return fastsim.make_env(env_cfg.env_id, config)
     return gym.make(env_cfg.env_id, config=config)
 
@@ -133,7 +134,7 @@ class PomdpEnv:
         self._needs_seed = True
         rows = env_cfg.observed_vehicles
         self.obs_model = ObservationModel(pomdp, rows, np.random.default_rng([seed, 1]))
-        self.history = History(pomdp.history_length, env_cfg.state_dim)
+        self.history = History(pomdp.history_length, env_cfg.observed_vehicles * len(KINEMATIC_FEATURES))
         self.env.action_space.seed(seed)
 
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.config import ACTION_DIM, RunConfig
+from common.config import RunConfig
+from common.env.spec import ACTION_DIM, dims
 from common.algo.networks import SquashedGaussianActor
 from common.env.pomdp import PomdpEnv
 
@@ -30,14 +31,19 @@ class ActingPolicy:
         self.guiding = modules.get("guiding")
         self.version = version
 
+    def modules(self) -> dict[str, nn.Module | None]:
+        """The actors by name, as published (None: a method without a guiding actor)."""
+        return {"control": self.control, "guiding": self.guiding}
+
     @classmethod
     def fresh(cls, cfg: RunConfig) -> "ActingPolicy":
         """Untrained actors of the right shapes, for a process that will receive weights."""
         net = dict(hidden=cfg.sac.hidden_size, layers=cfg.sac.num_layers)
+        widths = dims(cfg)
         modules: dict[str, nn.Module] = {
-            "control": SquashedGaussianActor(cfg.history_dim, ACTION_DIM, **net)}
+            "control": SquashedGaussianActor(widths.history, widths.action, **net)}
         if cfg.sac.guided:
-            modules["guiding"] = SquashedGaussianActor(cfg.env.state_dim, ACTION_DIM, **net)
+            modules["guiding"] = SquashedGaussianActor(widths.state, widths.action, **net)
         return cls(modules)
 
     @torch.no_grad()

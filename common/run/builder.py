@@ -22,7 +22,8 @@ from torch import nn
 from common.run.acting import ActingPolicy
 from common.config import RunConfig
 from common.algo.ensemble import DisagreementEnsemble
-from common.algo.gsac import GSACLearner, transition_columns
+from common.algo.gsac import GSACLearner
+from common.algo.transitions import replay_columns
 from common.algo.guidance import Schedule, make_schedule as schedule_from_config
 from common.algo.manual_gsac import ManualGradientGSACLearner
 from common.env.pomdp import PomdpEnv
@@ -72,7 +73,7 @@ def seed_actor_noise(cfg: RunConfig, actor_index: int) -> None:
 
 def make_replay(cfg: RunConfig) -> ReplayBuffer:
     """The learner's replay of the method's transition columns."""
-    return ReplayBuffer(cfg.sac.buffer_size, transition_columns(cfg), cfg.train.seed)
+    return ReplayBuffer(cfg.sac.buffer_size, replay_columns(cfg), cfg.train.seed)
 
 
 def make_ensemble(cfg: RunConfig) -> DisagreementEnsemble | None:

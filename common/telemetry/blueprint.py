@@ -12,12 +12,11 @@ from __future__ import annotations
 import rerun as rr
 import rerun.blueprint as rrb
 
+from common.algo.guidance import schedule_class
 from common.config import RunConfig
 
 TIMELINE = "env_step"
 SCENE_TIMELINE = "scene_frame"  # the driving scene's own timeline (common.telemetry.scene)
-WARMUP_SCHEDULES = ("adaptive", "threshold")  # the schedules that calibrate over W steps
-BOUNDED_SCHEDULES = ("adaptive", "threshold", "linear")  # lambda_t in [lambda_min, lambda_max]
 
 BLUE, ORANGE, GREEN, RED, PURPLE = (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)
 GREY, LIGHT_BLUE, BROWN, PINK = (150, 150, 150), (130, 180, 230), (140, 86, 75), (227, 119, 194)
@@ -102,20 +101,7 @@ def _series(name: str, contents: list[str], total: int, legend: str | None = "Ri
 def about_text(cfg: RunConfig) -> str:
     """Markdown for the text panel: what lambda_t and u_t are, and this run's config."""
     g, tr = cfg.guidance, cfg.train
-    if g.mode == "adaptive":
-        schedule = (f"adaptive (Eq. 5): lambda_t = {g.lambda_min} + ({g.lambda_max} - "
-                    f"{g.lambda_min}) clip((u_t - u_lo)/(u_hi - u_lo), 0, 1) after a warmup of "
-                    f"W = {g.warmup_steps} steps at lambda_max; u_lo, u_hi are the "
-                    f"P{g.low_percentile:g} and P{g.high_percentile:g} of the warmup's u_t")
-    elif g.mode == "threshold":
-        schedule = (f"threshold: lambda_max = {g.lambda_max} when u_t > tau (the median u_t of "
-                    f"the W = {g.warmup_steps} warmup steps), else lambda_min = {g.lambda_min}")
-    elif g.mode == "linear":
-        schedule = f"linear decay from {g.lambda_max} to {g.lambda_min} over the run"
-    elif g.mode == "fixed":
-        schedule = f"fixed at {g.lambda_fixed}"
-    else:
-        schedule = "none (vanilla SAC: no guiding actor, no distillation)"
+    schedule = schedule_class(g).describe(g)
     ensemble = (f"N = {cfg.ensemble.num_members} forward models predicting the next "
                 f"{'observation' if cfg.ensemble.target == 'obs' else 'state'}"
                 if cfg.ensemble.enabled else "none")

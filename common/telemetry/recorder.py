@@ -24,6 +24,7 @@ from urllib.parse import urlsplit
 
 import rerun as rr
 
+from common.algo.guidance import schedule_class
 from common.telemetry import blueprint as layout
 from common.config import RunConfig
 
@@ -201,13 +202,14 @@ class Telemetry:
         """The text panel; lambda_min and lambda_max as lines over the run and a vertical
         marker at the end of the warmup, for the schedules that have them."""
         g, total = cfg.guidance, cfg.train.total_steps
+        schedule = schedule_class(g)
         self.log("about", rr.TextDocument(layout.about_text(cfg), media_type="text/markdown"),
                  static=True)
-        if g.mode in layout.BOUNDED_SCHEDULES:
+        if schedule.bounded:
             for step in (0, total):
                 self.scalars(step, {"guidance/lambda_min": g.lambda_min,
                                     "guidance/lambda_max": g.lambda_max})
-        if g.mode in layout.WARMUP_SCHEDULES:
+        if schedule.calibrates:
             for value in (0.0, 1.0):  # two values at one step: a vertical line at W
                 self.scalars(g.warmup_steps, {"guidance/warmup_end": value})
 

@@ -15,7 +15,8 @@ import numpy as np
 import rerun as rr
 
 from common.telemetry import blueprint as layout
-from common.config import KINEMATIC_FEATURES, RunConfig
+from common.config import RunConfig
+from common.env.spec import KINEMATIC_FEATURES
 from common.env.pomdp import PomdpEnv, Step
 from common.telemetry.recorder import Telemetry
 

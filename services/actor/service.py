@@ -24,7 +24,7 @@ from common.bus.session import AliveSet
 from common.run.priority import lower_priority
 from common.algo.rate import UpdateRatio
 from common.telemetry.scene import scene_logger
-from services.context import WAIT_NOTICE_S, ServiceContext, load_policy_state
+from services.context import WAIT_NOTICE_S, ServiceContext, load_policy_weights
 from common.telemetry.recorder import eval_entities
 from common.bus.wire import Message
 
@@ -104,7 +104,7 @@ class ActorService:
     def _poll(self) -> None:
         newest = newest_weights(self.weights.drain(), self.policy.version)
         if newest is not None:
-            load_policy_state(self.policy, newest.arrays, newest.scalars["policy_version"])
+            load_policy_weights(self.policy, newest.arrays, newest.scalars["policy_version"])
         for msg in self.progress_in.drain():
             if self.progress is None and self.sent == 0:
                 # a restarted actor: what the learner took from this name before counts as sent
@@ -212,7 +212,7 @@ class ActorService:
                                     f"{ctx.keys.eval_snapshots}", notice)
                 continue
             label, version = snapshot[0].scalars["env_step"], snapshot[0].scalars["policy_version"]
-            load_policy_state(self.policy, snapshot[0].arrays, version)
+            load_policy_weights(self.policy, snapshot[0].arrays, version)
             started = time.monotonic()
             result = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg),
                               self.scene, label=label)

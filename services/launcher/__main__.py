@@ -23,9 +23,10 @@ import zenoh
 
 from common.run import rundir
 from common.bus import wire
+from services.context import run_schemas
 from common.security.access import LAUNCHER
 from common.bus.session import REFUSED, AliveSet, client_config, open_session
-from common.config.cli import add_config_arguments, parse_config
+from common.run.cli import add_config_arguments, parse_config
 from common.config import ConfigError, RunConfig, from_dict
 from common.bus.keys import Keys
 from common.run.procstat import CpuWindow
@@ -158,7 +159,7 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
               f"{cfg.cluster.actors} actors, {cfg.train.total_steps} steps; logs in {run_dir / 'logs'}",
               flush=True)
         cpu.processes = children.procs
-        monitor = Monitor(session, Keys(cfg.run_id), wire.Schemas(cfg, {}), cpu,
+        monitor = Monitor(session, Keys(cfg.run_id), run_schemas(cfg, with_weights=False), cpu,
                           cfg.train.total_steps)
         placer = Placer(cfg.cluster.placement, lambda: children.procs, lambda: monitor.progress,
                         lambda text: print(text, flush=True),

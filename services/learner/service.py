@@ -35,7 +35,8 @@ from common.run.faults import RunFailed, Watchdog, check_finite_losses, check_fi
 from common.algo.gsac import to_tensors
 from common.bus.intake import Intake, actor_names, check_versions
 from common.algo.rate import UpdateRatio
-from services.context import WAIT_NOTICE_S, ServiceContext, policy_arrays, policy_state
+from common.bus import codec
+from services.context import WAIT_NOTICE_S, ServiceContext
 from common.telemetry.recorder import update_entities
 from common.bus import wire
 
@@ -330,7 +331,7 @@ class LearnerService:
             return False  # the status line says that the run waits for the eval actor
         self.ctx.publish(self.snapshot_tx, self.ctx.schemas.weights,
                          {"policy_version": self.learner.updates, "env_step": self.env_steps},
-                         policy_arrays(self.policy))
+                         codec.module_arrays(self.policy.modules()))
         self.last_snapshot = self.next_snapshot
         following = self.next_snapshot + cfg.train.eval_every
         self.next_snapshot = following if following <= self._final_eval_step() else 0
@@ -386,10 +387,10 @@ class LearnerService:
         self.ctx.say(f"resumed at env step {self.env_steps}, update {self.learner.updates}")
 
     def _publish_weights(self) -> None:
-        check_finite_weights(policy_state(self.policy).items(), self.learner.updates)
+        check_finite_weights(codec.module_tensors(self.policy.modules()).items(), self.learner.updates)
         self.ctx.publish(self.weights_tx, self.ctx.schemas.weights,
                          {"policy_version": self.learner.updates, "env_step": self.env_steps},
-                         policy_arrays(self.policy))
+                         codec.module_arrays(self.policy.modules()))
 
     def _publish_progress(self, done: bool = False) -> None:
         now = time.monotonic()

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from common.config.cli import add_config_arguments, parse_config
+from common.run.cli import add_config_arguments, parse_config
 from common.config import ConfigError
 from services.serial.trainer import SerialTrainer
 

@@ -13,6 +13,7 @@ import tempfile
 from pathlib import Path
 
 import torch
+from common.env.spec import dims
 
 from services.serial.trainer import SerialTrainer
 from tests.conftest import small_config
@@ -26,7 +27,7 @@ def main() -> None:
         trainer = SerialTrainer(cfg, quiet=True)
         trainer.run()
     actor = trainer.learner.policy_modules()["control"]
-    torch.save({"in_dim": cfg.history_dim, "hidden": cfg.sac.hidden_size,
+    torch.save({"in_dim": dims(cfg).history, "hidden": cfg.sac.hidden_size,
                 "layers": cfg.sac.num_layers, "state_dict": actor.state_dict()}, OUT)
     print(f"wrote {OUT}")
 

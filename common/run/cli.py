@@ -15,6 +15,7 @@ from pathlib import Path
 
 from common.config import POMDP_LEVELS, PRESETS, ConfigError, RunConfig, env_short, preset, \
     set_field, update_from_dict
+from common.run.checks import check_run
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,7 +59,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     if not cfg.run_id:
         cfg.run_id = (f"{cfg.method}-{cfg.pomdp.level}-{env_short(cfg.env.env_id)}-s{cfg.train.seed}-"
                       f"{time.strftime('%Y%m%d-%H%M%S')}")
-    return cfg.validate()
+    return check_run(cfg)
 
 
 def parse_config(parser: argparse.ArgumentParser, argv: list[str] | None = None

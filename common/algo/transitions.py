@@ -1,0 +1,54 @@
+"""The transition columns, once: the learner's replay and the wire's transition schema are
+both derived from this list.
+
+Each column has a width (a name from `common.env.spec.Dims`, or none for a scalar), a dtype on
+the wire, the bound its values must lie in (a name the receiver resolves, see
+common.bus.bounds.ValueBounds), whether only guided methods carry it (the privileged state) and
+whether replay stores it (some columns are bookkeeping for the receiver only).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from common.config import RunConfig
+from common.env.spec import Dims, dims
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    width: str | None  # "state", "history", "action" (a field of Dims) or None: one value a row
+    dtype: str  # numpy dtype string on the wire
+    bound: str  # the name of its value bound
+    guided_only: bool = False  # the privileged state: absent for vanilla SAC
+    in_replay: bool = True
+
+
+COLUMNS = (
+    Column("history", "history", "<f4", "observation"),
+    Column("action", "action", "<f4", "action"),
+    Column("reward", None, "<f4", "reward"),
+    Column("terminal", None, "<f4", "flag"),
+    Column("next_history", "history", "<f4", "observation"),
+    Column("policy_version", None, "<i8", "count", in_replay=False),  # and <= the learner's updates
+    Column("guided_step", None, "|u1", "flag", in_replay=False),  # 1: the guiding actor acted
+    Column("state", "state", "<f4", "state", guided_only=True),
+    Column("next_state", "state", "<f4", "state", guided_only=True),
+)
+
+
+def columns(cfg: RunConfig) -> tuple[Column, ...]:
+    """The columns a run's transitions carry (no state columns unless the method is guided)."""
+    return tuple(c for c in COLUMNS if cfg.sac.guided or not c.guided_only)
+
+
+def row_shape(column: Column, widths: Dims) -> tuple[int, ...]:
+    """The shape of one row of `column`."""
+    return () if column.width is None else (getattr(widths, column.width),)
+
+
+def replay_columns(cfg: RunConfig) -> dict[str, tuple[int, ...]]:
+    """The replay's columns and their row shapes."""
+    widths = dims(cfg)
+    return {c.name: row_shape(c, widths) for c in columns(cfg) if c.in_replay}
