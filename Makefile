@@ -38,11 +38,14 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 	@echo "installed into $(VENV)"
 
+# The import contracts of pyproject.toml (the layers of common/), then every test.
 test: install
+	$(VENV)/bin/lint-imports --no-cache --no-logo
 	$(PY) -m pytest -q
 
 # The tests not marked slow (no real cluster, no long training): well under a minute.
 test-fast: install
+	$(VENV)/bin/lint-imports --no-cache --no-logo
 	$(PY) -m pytest -q -m "not slow"
 
 # Inject each bug of mutants/catalogue.py into a scratch copy and check the fast tests catch it.

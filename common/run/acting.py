@@ -7,7 +7,7 @@ on odd steps; vanilla SAC has only the control actor and its transitions carry n
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -16,10 +16,17 @@ from torch import nn
 from common.config import RunConfig
 from common.env.spec import ACTION_DIM, dims
 from common.algo.networks import SquashedGaussianActor
-from common.env.pomdp import PomdpEnv
+from common.env.pomdp import PomdpEnv, Step
 
-if TYPE_CHECKING:
-    from common.telemetry.scene import SceneLogger
+
+class EpisodeRecorder(Protocol):
+    """Whatever records an evaluation episode frame by frame (common.telemetry.scene)."""
+
+    def begin(self, env: PomdpEnv, label: int) -> None: ...
+
+    def frame(self, env: PomdpEnv, action: np.ndarray, out: Step) -> None: ...
+
+    def end(self) -> None: ...
 
 
 class ActingPolicy:
@@ -182,7 +189,7 @@ class EvalResult:
 
 
 def evaluate(policy: ActingPolicy, env: PomdpEnv, cfg: RunConfig, base_seed: int,
-             scene: SceneLogger | None = None, label: int = 0) -> EvalResult:
+             scene: EpisodeRecorder | None = None, label: int = 0) -> EvalResult:
     """Run `train.eval_episodes` episodes of the deterministic control actor on o_t only.
 
     Episode i is seeded `base_seed + i` (traffic, occlusion and noise), so every checkpoint of a
