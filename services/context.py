@@ -102,7 +102,7 @@ class ServiceContext:
         self.service, self.instance = service, self.args.instance
         self.name = f"{service}-{self.instance}"
         self.keys = Keys(cfg.run_id)
-        self.run_dir = Path(cfg.runs_dir) / cfg.run_id
+        self.run_dir = rundir.run_dir_of(cfg)
         settings = logins.load(self.args.credentials) if self.args.credentials else None
         self.session = open_session(self.args.connect or [DEFAULT_ENDPOINT], settings,
                                     router_log=f"{self.run_dir / 'logs' / 'router.log'} under "

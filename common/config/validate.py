@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from common.config.presets import PRESETS
+from common.config import presets
 from common.config.schema import (ENSEMBLE_TARGETS, ENV_IDS, OCCLUSION_MODES, PLACEMENTS,
                                   POMDP_LEVELS, UPDATE_MODES, ConfigError, RunConfig)
 
@@ -120,7 +120,7 @@ SECTIONS = (validate_env, validate_pomdp, validate_sac, validate_ensemble, valid
 
 def validate(cfg: RunConfig) -> None:
     """Raise ConfigError naming the first field that is out of range or inconsistent."""
-    _require(cfg.method in PRESETS, "method", f"unknown method {cfg.method!r}")
+    _require(cfg.method in presets.PRESETS, "method", f"unknown method {cfg.method!r}")
     for section in SECTIONS:
         section(cfg)
     _require(all(c.isalnum() or c in "-_." for c in cfg.run_id), "run_id",

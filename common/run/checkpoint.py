@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 import time
+from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -70,3 +72,39 @@ def set_global_rng_state(state: dict[str, Any]) -> None:
     n = state["numpy"]
     np.random.set_state((n["kind"], np.asarray(n["keys"], dtype=np.uint32), n["pos"],
                          n["has_gauss"], n["cached"]))
+
+
+@dataclass(frozen=True)
+class Declared:
+    """What one process checkpoints, declared once and used both ways by `capture`/`restore`:
+    `components` are attributes with state_dict()/load_state_dict() (None: the method has none),
+    `values` plain attributes, `counters` Counter attributes (stored as dicts). The global
+    random generators are always saved, and restored last."""
+
+    components: tuple[str, ...] = ()
+    values: tuple[str, ...] = ()
+    counters: tuple[str, ...] = ()
+
+
+def capture(owner: Any, declared: Declared, **extra: Any) -> dict[str, Any]:
+    """The state `declared` names on `owner`, plus `extra` values only the owner can derive."""
+    state: dict[str, Any] = {}
+    for name in declared.components:
+        component = getattr(owner, name)
+        state[name] = component.state_dict() if component is not None else None
+    state.update({name: getattr(owner, name) for name in declared.values})
+    state.update({name: dict(getattr(owner, name)) for name in declared.counters})
+    return {**state, **extra, "rng": global_rng_state()}
+
+
+def restore(owner: Any, declared: Declared, state: dict[str, Any]) -> None:
+    """Put `capture`'s state back onto `owner`; the owner reads its own `extra` values."""
+    for name in declared.components:
+        component = getattr(owner, name)
+        if component is not None:
+            component.load_state_dict(state[name])
+    for name in declared.values:
+        setattr(owner, name, state[name])
+    for name in declared.counters:
+        setattr(owner, name, Counter(state[name]))
+    set_global_rng_state(state["rng"])

@@ -13,7 +13,21 @@ from typing import IO
 from common.config import ConfigError, RunConfig, config_differences
 
 CHECKPOINTS = "checkpoints"
+CONFIG = "config.json"
 OUTPUTS = ("metrics.jsonl", "summary.json", "pids.json")
+
+
+def run_dir_of(cfg: RunConfig) -> Path:
+    """A run's directory: `<runs_dir>/<run_id>`."""
+    return Path(cfg.runs_dir) / cfg.run_id
+
+
+def write_config(run_dir: Path, cfg: RunConfig) -> Path:
+    """Write the run's config.json (what a resume and every joining service check against)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / CONFIG
+    path.write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+    return path
 
 
 def checkpoint_path(run_dir: Path, process: str) -> Path:
@@ -54,7 +68,7 @@ def prepare(run_dir: Path, cfg: RunConfig, resume: bool, process: str) -> None:
     """Get `run_dir` ready for a fresh start or a resume of `process`; ConfigError if it can't."""
     if resume:
         try:
-            saved = json.loads((run_dir / "config.json").read_text())
+            saved = json.loads((run_dir / CONFIG).read_text())
         except (OSError, ValueError):
             raise ConfigError(f"run_id: no run {cfg.run_id!r} to resume in {run_dir}") from None
         differing = config_differences(cfg.to_dict(), saved)

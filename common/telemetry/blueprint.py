@@ -5,6 +5,11 @@ Rerun 0.41 plots have no axis titles: each view's name says what its y axis is, 
 the x axis is the env step. Every time-series view spans env steps 0..total_steps (view range
 and visible range), so the panels line up whatever the time cursor. A file opens paused, a
 live stream follows.
+
+lambda_t, the learner's lambda_t and the normalised disagreement change every step: they are
+drawn as faint dots. `blueprint(cfg, live, rolling=True)` (the layout common.telemetry.view
+opens a run with) also draws their rolling median (a line) and P10 and P90 (thin lines) over
+ROLLING_WINDOW env steps, the series `rolling_entity(raw, stat)` that the view step derives.
 """
 
 from __future__ import annotations
@@ -21,8 +26,24 @@ SCENE_TIMELINE = "scene_frame"  # the driving scene's own timeline (common.telem
 BLUE, ORANGE, GREEN, RED, PURPLE = (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)
 GREY, LIGHT_BLUE, BROWN, PINK = (150, 150, 150), (130, 180, 230), (140, 86, 75), (227, 119, 194)
 ACTOR_COLOURS = [(120, 120, 120), (188, 189, 34), (23, 190, 207), BROWN, PINK]
+FAINT_ALPHA = 70  # the raw dots of a rolled series: its colour at this opacity (of 255)
 
-# entity -> (kind, legend name, colour); "points" series are drawn as dots, "lines" as lines
+# The series that change every step and get a rolling median and P10/P90 in the view
+# (common.telemetry.view derives them as `rolling_entity(raw, stat)`), over ROLLING_WINDOW env
+# steps centred on each point of a grid every ROLLING_STRIDE env steps.
+ROLLED = ("/guidance/lambda", "/guidance/lambda_used", "/guidance/normalised_u")
+ROLLING_ROOT = "/rolling"
+ROLLING_STATS = {"p10": 10.0, "median": 50.0, "p90": 90.0}  # stat -> percentile
+ROLLING_WINDOW = 500
+ROLLING_STRIDE = 50
+
+
+def rolling_entity(raw: str, stat: str) -> str:
+    """Where the view step puts a rolled series' statistic: /rolling/<raw path>/<stat>."""
+    return f"{ROLLING_ROOT}/{raw.strip('/')}/{stat}"
+
+# entity -> (kind, legend name, colour); "points" series are drawn as dots, "lines" as lines,
+# "faint" as small dots at FAINT_ALPHA opacity (the ROLLED series: their rolling median is the line)
 SERIES: dict[str, tuple[str, str, tuple[int, int, int]]] = {
     "/returns/eval": ("lines", "eval mean return", BLUE),
     "/returns/eval_min": ("lines", "eval min", LIGHT_BLUE),
@@ -30,12 +51,12 @@ SERIES: dict[str, tuple[str, str, tuple[int, int, int]]] = {
     "/eval/collision_rate": ("lines", "eval collision rate", RED),
     "/eval/mean_speed": ("lines", "eval mean speed [m/s]", GREEN),
     "/eval/mean_abs_jerk": ("lines", "eval mean |jerk| [m/s^3]", PURPLE),
-    "/guidance/lambda": ("lines", "lambda_t (schedule)", BLUE),
-    "/guidance/lambda_used": ("lines", "lambda_t used by the learner", ORANGE),
+    "/guidance/lambda": ("faint", "lambda_t (schedule)", BLUE),
+    "/guidance/lambda_used": ("faint", "lambda_t used by the learner", ORANGE),
     "/guidance/lambda_min": ("lines", "lambda_min", GREY),
     "/guidance/lambda_max": ("lines", "lambda_max", GREY),
     "/guidance/warmup_end": ("lines", "end of warmup (W)", RED),
-    "/guidance/normalised_u": ("lines", "clip((u-u_lo)/(u_hi-u_lo), 0, 1)", PURPLE),
+    "/guidance/normalised_u": ("faint", "clip((u-u_lo)/(u_hi-u_lo), 0, 1)", PURPLE),
     "/disagreement/log10_u": ("lines", "log10 u_t", PURPLE),
     "/disagreement/log10_u_lo": ("lines", "log10 u_lo (P10 of warmup)", GREEN),
     "/disagreement/log10_u_hi": ("lines", "log10 u_hi (P90 of warmup)", RED),
@@ -66,6 +87,8 @@ SERIES_PREFIXES = {"/returns/episode": ("points", "episode return"),
 def series_style(entity: str) -> rr.SeriesLines | rr.SeriesPoints | None:
     """The static legend name and colour of a scalar entity (None: the viewer's defaults)."""
     entity = "/" + entity.lstrip("/")
+    if entity.startswith(ROLLING_ROOT + "/"):
+        return _rolling_style(entity)
     if entity in SERIES:
         kind, name, colour = SERIES[entity]
     else:
@@ -79,8 +102,25 @@ def series_style(entity: str) -> rr.SeriesLines | rr.SeriesPoints | None:
             return None
     if kind == "points":
         return rr.SeriesPoints(names=name, colors=colour, marker_sizes=2.0)
+    if kind == "faint":
+        return rr.SeriesPoints(names=f"{name}, each step", colors=(*colour, FAINT_ALPHA),
+                               marker_sizes=1.0)
     # no averaging of values that share a pixel: the warmup marker is two values at one step
     return rr.SeriesLines(names=name, colors=colour, widths=1.5, aggregation_policy="Off")
+
+
+def _rolling_style(entity: str) -> rr.SeriesLines | None:
+    """A rolled series' median: a line in its colour; P10 and P90: thin lines, paler."""
+    raw, _, stat = entity[len(ROLLING_ROOT):].rpartition("/")
+    if raw not in SERIES or stat not in ROLLING_STATS:
+        return None
+    _, name, colour = SERIES[raw]
+    if stat == "median":
+        return rr.SeriesLines(names=f"{name}, rolling median ({ROLLING_WINDOW} env steps)",
+                              colors=colour, widths=2.0, aggregation_policy="Off")
+    pale = tuple(c + (255 - c) * 2 // 5 for c in colour)
+    return rr.SeriesLines(names=f"{name}, rolling {stat.upper()}", colors=pale, widths=1.0,
+                          aggregation_policy="Off")
 
 
 def _series(name: str, contents: list[str], total: int, legend: str | None = "RightTop",
@@ -133,25 +173,39 @@ control actor observes of them in orange.
 """
 
 
-def blueprint(cfg: RunConfig, live: bool) -> rrb.Blueprint:
+def _rolled_contents(raws: list[str]) -> list[str]:
+    return [f"{ROLLING_ROOT}{raw}/**" for raw in raws]
+
+
+def blueprint(cfg: RunConfig, live: bool, rolling: bool = False) -> rrb.Blueprint:
     """The run's layout: the story first (returns, guidance, disagreement, eval metrics, text),
-    then losses, throughput and the driving scene."""
+    then losses, throughput and the driving scene. `rolling`: the guidance panels also show the
+    rolling median and P10/P90 of their ROLLED series (the view step's derived series; a
+    process's own recording has none)."""
     total, g = cfg.train.total_steps, cfg.guidance
     lam_top = max(g.lambda_max, g.lambda_fixed) * 1.1 or 1.0
+    lam_name = ("lambda_t (blue; learner's: orange) between lambda_min and lambda_max (grey); "
+                "end of warmup (red)")
+    u_name = ("normalised disagreement clip((u-u_lo)/(u_hi-u_lo), 0, 1) (purple); end of "
+              "warmup (red)")
+    lam_contents = ["/guidance/**", "- /guidance/normalised_u"]
+    u_contents = ["/guidance/normalised_u", "/guidance/warmup_end"]
+    if rolling:
+        summary = f"{ROLLING_WINDOW}-step rolling median and P10/P90 over faint per-step dots"
+        lam_name = (f"lambda_t, {summary} (blue; learner's: orange); lambda_min, lambda_max "
+                    "(grey); end of warmup (red)")
+        u_name = (f"normalised disagreement clip((u-u_lo)/(u_hi-u_lo), 0, 1), {summary} "
+                  "(purple); end of warmup (red)")
+        lam_contents += _rolled_contents(["/guidance/lambda", "/guidance/lambda_used"])
+        u_contents += _rolled_contents(["/guidance/normalised_u"])
     story = rrb.Horizontal(
         rrb.Vertical(
             _series("returns per episode (training actors) and eval mean, min, max",
                     ["/returns/episode/**", "/returns/eval", "/returns/eval_min",
                      "/returns/eval_max"], total, legend="LeftTop"),
             rrb.Horizontal(
-                _series("lambda_t (blue; learner's: orange) between lambda_min and lambda_max "
-                        "(grey); end of warmup (red)", ["/guidance/**",
-                        "- /guidance/normalised_u"], total, legend=None,
-                        y_range=(-0.02, lam_top)),
-                _series("normalised disagreement clip((u-u_lo)/(u_hi-u_lo), 0, 1) (purple); "
-                        "end of warmup (red)", ["/guidance/normalised_u",
-                                                "/guidance/warmup_end"], total, legend=None,
-                        y_range=(-0.02, 1.05))),
+                _series(lam_name, lam_contents, total, legend=None, y_range=(-0.02, lam_top)),
+                _series(u_name, u_contents, total, legend=None, y_range=(-0.02, 1.05))),
             _series("log10 disagreement u_t (Eq. 4) with u_lo and u_hi",
                     ["/disagreement/**"], total, legend="LeftBottom"),
             rrb.Horizontal(

@@ -57,6 +57,11 @@ def lost_rows(learner_steps: int, env_step: int, max_lambda_lag: int, quiet_s: f
     return lead if lead > max_lambda_lag and quiet_s >= LOST_AFTER_S else 0
 
 
+# What an ensemble checkpoint holds
+CHECKPOINTED = checkpoint.Declared(components=("ensemble", "schedule"),
+                                   values=("env_step", "warmup_origin", "last"), counters=("seen",))
+
+
 class EnsembleService:
     def __init__(self, argv: list[str] | None = None):
         self.env_step = 0
@@ -109,17 +114,10 @@ class EnsembleService:
 
     def _checkpoint(self) -> None:
         """Models, replay, calibration and counts, written atomically."""
-        checkpoint.save(self.ctx.checkpoint_path(), {
-            "ensemble": self.ensemble.state_dict(), "schedule": self.schedule.state_dict(),
-            "env_step": self.env_step, "warmup_origin": self.warmup_origin, "last": self.last,
-            "seen": dict(self.seen), "rng": checkpoint.global_rng_state()})
+        checkpoint.save(self.ctx.checkpoint_path(), checkpoint.capture(self, CHECKPOINTED))
 
     def _restore(self, state: dict[str, Any]) -> None:
-        self.ensemble.load_state_dict(state["ensemble"])
-        self.schedule.load_state_dict(state["schedule"])
-        self.env_step, self.warmup_origin = state["env_step"], state["warmup_origin"]
-        self.seen, self.last = Counter(state["seen"]), state["last"]
-        checkpoint.set_global_rng_state(state["rng"])
+        checkpoint.restore(self, CHECKPOINTED, state)
         self.ctx.say(f"resumed at env step {self.env_step}")
 
     def _publish_lambda(self) -> None:

@@ -22,6 +22,8 @@ from typing import Any
 import zenoh
 
 from common.run import rundir
+from common.run import summary as run_summary
+from common.run.summary import RunSummary
 from common.bus import wire
 from services.context import run_schemas
 from common.security.access import LAUNCHER
@@ -37,10 +39,6 @@ from services.launcher.supervisor import Supervisor, wait_all
 
 CURRENT = ".current"  # runs/.current holds the id of the newest cluster run
 STOP_GRACE_S = 20.0
-
-
-def run_dir_of(cfg: RunConfig) -> Path:
-    return Path(cfg.runs_dir) / cfg.run_id
 
 
 def service_commands(cfg: RunConfig, config_path: Path, endpoint: str, live: str | None,
@@ -128,15 +126,14 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
     if args.actors is not None:
         cfg.cluster.actors = args.actors
         cfg.validate()
-    run_dir = run_dir_of(cfg)
+    run_dir = rundir.run_dir_of(cfg)
     try:
         rundir.prepare(run_dir, cfg, args.resume, "learner-0")
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
         return 2
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
-    config_path = run_dir / "config.json"
-    config_path.write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+    config_path = rundir.write_config(run_dir, cfg)
     (Path(cfg.runs_dir) / CURRENT).write_text(cfg.run_id + "\n")
     endpoint = f"tcp/127.0.0.1:{args.port}"
     bus = security.prepare(run_dir, cfg)
@@ -206,19 +203,21 @@ def _report(run_dir: Path, cfg: RunConfig, children: Supervisor, cpu: CpuWindow,
             placer: Placer | None, interrupted: str | None) -> int:
     """Complete summary.json (CPU shares, restarts; a failure when the learner left none) and
     print the outcome; the launcher's exit status: 0 only for a run that is done."""
-    summary_path = run_dir / "summary.json"
     learner = children.children.get("learner-0")
-    if summary_path.exists() and not interrupted:
-        summary = json.loads(summary_path.read_text())
-    else:
+    summary = None
+    if not interrupted:
+        try:
+            summary = run_summary.read(run_dir)
+        except (OSError, ValueError):
+            pass
+    if summary is None:
         why = (f"interrupted by {interrupted}" if interrupted
                else f"the learner exited with code {learner.proc.returncode if learner else '?'} "
                     f"and no summary (see {run_dir / 'logs' / 'learner-0.log'})")
-        summary = {"run_id": cfg.run_id, "method": cfg.method, "status": "failed", "reason": why}
-    summary["cpu"] = cpu.report()
-    summary["placement"] = placer.report() if placer else None
-    summary["restarts"] = children.history
-    summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+        summary = RunSummary(run_id=cfg.run_id, method=cfg.method, status="failed", reason=why)
+    summary.cpu, summary.placement = cpu.report(), placer.report() if placer else None
+    summary.restarts = children.history
+    summary = summary.write(run_dir)
     if summary["status"] != "done":
         print(f"run {cfg.run_id} FAILED: {summary['reason']}", flush=True)
     else:

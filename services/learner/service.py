@@ -28,6 +28,8 @@ import numpy as np
 
 from common.run import builder
 from common.run import checkpoint
+from common.run.summary import RunSummary
+from common.run.throughput import Throughput
 from common.run.acting import ActingPolicy
 from common.bus.session import AliveSet
 from common.config import ConfigError
@@ -133,6 +135,14 @@ class LagStats:
         return {"mean": self.total / self.count, "max": self.max}
 
 
+# What a learner checkpoint holds, besides what _checkpoint derives
+CHECKPOINTED = checkpoint.Declared(
+    components=("learner", "replay"),
+    values=("surplus", "lam", "u", "calibration", "lambda_messages", "lambda_step", "next_snapshot",
+            "last_snapshot", "last_eval_step", "last_eval_return", "eval_seconds"),
+    counters=("inserted", "waits"))
+
+
 class LearnerService:
     def __init__(self, argv: list[str] | None = None):
         self.inserted: Counter[str] = Counter()
@@ -186,7 +196,7 @@ class LearnerService:
         self.last_eval_step = 0
         self.last_eval_return: float | None = None
         self.eval_seconds = 0.0  # the eval actor's time spent evaluating, concurrent with training
-        self.window = (time.monotonic(), 0, 0)  # (time, env steps, updates) for the rates
+        self.throughput = Throughput(time.monotonic())
         self.rates = (0.0, 0.0)
         self.first_insert: float | None = None  # throughput counts from the first data ...
         self.finished_at: float | None = None  # ... to the last update
@@ -349,18 +359,9 @@ class LearnerService:
                 and self.last_eval_step >= self.last_snapshot):
             return False
         now = time.monotonic()
-        state = {
-            "learner": self.learner.state_dict(), "replay": self.replay.state_dict(),
-            "inserted": dict(self.inserted), "surplus": self.surplus,
-            "lag": [self.lag_sum, self.lag_count], "lam": self.lam, "u": self.u,
-            "calibration": self.calibration, "lambda_messages": self.lambda_messages,
-            "lambda_step": self.lambda_step, "lambda_lag": vars(self.lambda_lag),
-            "next_snapshot": self.next_snapshot, "last_snapshot": self.last_snapshot,
-            "last_eval_step": self.last_eval_step, "last_eval_return": self.last_eval_return,
-            "eval_seconds": self.eval_seconds, "waits": dict(self.waits),
-            "train_seconds": now - (self.first_insert or now),
-            "rng": checkpoint.global_rng_state(), "metrics_bytes": self.metrics.tell(),
-        }
+        state = checkpoint.capture(
+            self, CHECKPOINTED, lag=[self.lag_sum, self.lag_count], lambda_lag=vars(self.lambda_lag),
+            train_seconds=now - (self.first_insert or now), metrics_bytes=self.metrics.tell())
         self.checkpoint_seconds.append(checkpoint.save(self.ctx.checkpoint_path(), state))
         following = self.next_checkpoint + cfg.train.checkpoint_every
         self.next_checkpoint = following if following < cfg.train.total_steps else 0
@@ -368,19 +369,11 @@ class LearnerService:
         return True
 
     def _restore(self, state: dict[str, Any]) -> None:
-        self.learner.load_state_dict(state["learner"])
-        self.replay.load_state_dict(state["replay"])
-        self.inserted = Counter(state["inserted"])
-        self.intake.received = Counter(state["inserted"])
-        self.surplus, (self.lag_sum, self.lag_count) = state["surplus"], state["lag"]
-        self.lam, self.u, self.calibration = state["lam"], state["u"], state["calibration"]
-        self.lambda_messages, self.lambda_step = state["lambda_messages"], state["lambda_step"]
+        self.lag_sum, self.lag_count = state["lag"]
         vars(self.lambda_lag).update(state["lambda_lag"])
-        self.next_snapshot, self.last_snapshot = state["next_snapshot"], state["last_snapshot"]
-        self.last_eval_step, self.last_eval_return = state["last_eval_step"], state["last_eval_return"]
-        self.eval_seconds, self.waits = state["eval_seconds"], Counter(state["waits"])
         self.first_insert = time.monotonic() - state["train_seconds"]
-        checkpoint.set_global_rng_state(state["rng"])
+        checkpoint.restore(self, CHECKPOINTED, state)
+        self.intake.received = Counter(state["inserted"])
         every, total = self.ctx.cfg.train.checkpoint_every, self.ctx.cfg.train.total_steps
         following = self.env_steps + every
         self.next_checkpoint = following if following < total else 0
@@ -393,12 +386,8 @@ class LearnerService:
                          codec.module_arrays(self.policy.modules()))
 
     def _publish_progress(self, done: bool = False) -> None:
-        now = time.monotonic()
-        t0, steps0, updates0 = self.window
-        if now - t0 >= 2.0:
-            dt = now - t0
-            self.rates = ((self.env_steps - steps0) / dt, (self.learner.updates - updates0) / dt)
-            self.window = (now, self.env_steps, self.learner.updates)
+        if self.throughput.update(time.monotonic(), self.env_steps, self.learner.updates):
+            self.rates = self.throughput.rates
             self.ctx.telemetry.scalars(self.env_steps, {"throughput/env_steps_per_s": self.rates[0],
                                                         "throughput/updates_per_s": self.rates[1]})
         self.ctx.publish(self.progress_tx, self.ctx.schemas.progress, {
@@ -505,29 +494,25 @@ class LearnerService:
         """Write the summary (status done, or failed with the reason) and stop the run."""
         ctx = self.ctx
         training = max((self.finished_at or time.monotonic()) - (self.first_insert or 0.0), 1e-9)
-        summary = {"run_id": ctx.cfg.run_id, "method": ctx.cfg.method,
-                   "status": "failed" if failure else "done", "reason": failure,
-                   "env_steps": self.env_steps,
-                   "updates": self.learner.updates, "wall_seconds": elapsed,
-                   "train_seconds": training,
-                   "env_steps_per_s": self.env_steps / training,
-                   "updates_per_s": self.learner.updates / training,
-                   "updates_per_env_step": self.rate.ratio(self.env_steps, self.learner.updates),
-                   "last_eval_return": self.last_eval_return,
-                   "eval_seconds": self.eval_seconds,
-                   "policy_lag": self.lag_sum / max(self.lag_count, 1),
-                   "lambda_lag": self.lambda_lag.report(),
-                   "max_lambda_lag": ctx.cfg.cluster.max_lambda_lag,
-                   "initial_weights": self.initial_weights,
-                   "checkpoint_seconds": max(self.checkpoint_seconds, default=None),
-                   "learner_idle_fraction": sum(self.waits.values()) / training,
-                   "learner_waits_s": {k: round(self.waits[k], 2) for k in WAIT_REASONS},
-                   "learner_cpu_ms_per_update": self._cpu_per_update(),
-                   "dropped_payloads": dict(ctx.node.drops.counts),
-                   "over_share": dict(self.intake.over_share),
-                   "surplus_transitions": self.surplus, "run_dir": str(ctx.run_dir)}
-        self.metrics.write("summary", self.env_steps, **summary)
-        (ctx.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        summary = RunSummary(
+            run_id=ctx.cfg.run_id, method=ctx.cfg.method,
+            status="failed" if failure else "done", reason=failure,
+            env_steps=self.env_steps, updates=self.learner.updates, wall_seconds=elapsed,
+            train_seconds=training, env_steps_per_s=self.env_steps / training,
+            updates_per_s=self.learner.updates / training,
+            updates_per_env_step=self.rate.ratio(self.env_steps, self.learner.updates),
+            last_eval_return=self.last_eval_return, eval_seconds=self.eval_seconds,
+            policy_lag=self.lag_sum / max(self.lag_count, 1),
+            lambda_lag=self.lambda_lag.report(), max_lambda_lag=ctx.cfg.cluster.max_lambda_lag,
+            initial_weights=self.initial_weights,
+            checkpoint_seconds=max(self.checkpoint_seconds, default=None),
+            learner_idle_fraction=sum(self.waits.values()) / training,
+            learner_waits_s={k: round(self.waits[k], 2) for k in WAIT_REASONS},
+            learner_cpu_ms_per_update=self._cpu_per_update(),
+            dropped_payloads=dict(ctx.node.drops.counts), over_share=dict(self.intake.over_share),
+            surplus_transitions=self.surplus, run_dir=str(ctx.run_dir))
+        self.metrics.write("summary", self.env_steps, **summary.to_dict())
+        summary.write(ctx.run_dir)
         reason = f"run failed: {failure}" if failure else "run complete"
         ctx.publish(ctx.node.publisher(ctx.keys.control, lossless=True), wire.CONTROL,
                     {"command": "stop", "reason": reason})

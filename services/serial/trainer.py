@@ -7,7 +7,6 @@ lambda_t, update the GSAC networks `updates_per_step` times, update the ensemble
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict
 from collections.abc import Mapping
@@ -18,6 +17,8 @@ import numpy as np
 
 from common.run import builder
 from common.run import checkpoint
+from common.run.summary import RunSummary
+from common.run.throughput import Throughput
 from common.run import rundir
 from common.run.acting import ActingPolicy, EnvLoop, EpisodeStats, EvalResult, evaluate
 from common.config import RunConfig
@@ -29,9 +30,9 @@ from common.telemetry.scene import scene_logger
 from common.telemetry.recorder import Telemetry, eval_entities, guidance_entities, update_entities
 
 
-def write_config(run_dir: Path, cfg: RunConfig) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+# What a serial checkpoint holds, besides what _checkpoint derives
+CHECKPOINTED = checkpoint.Declared(components=("learner", "replay", "ensemble", "schedule", "loop"),
+                                   values=("t", "episodes", "eval_seconds"))
 
 
 class SerialTrainer:
@@ -44,9 +45,9 @@ class SerialTrainer:
         self.cfg = cfg.validate()
         tr = cfg.train
         builder.seed_process(tr.seed, tr.torch_threads)
-        self.run_dir = Path(cfg.runs_dir) / cfg.run_id
+        self.run_dir = rundir.run_dir_of(cfg)
         rundir.prepare(self.run_dir, cfg, resume, "serial")
-        write_config(self.run_dir, cfg)
+        rundir.write_config(self.run_dir, cfg)
         self.checkpoint_path = rundir.checkpoint_path(self.run_dir, "serial")
         self.quiet = quiet
         self.learner = builder.make_training_learner(cfg)
@@ -82,6 +83,7 @@ class SerialTrainer:
         failed, with the reason)."""
         tr = self.cfg.train
         self.started = time.monotonic() - self.resumed_seconds
+        self.throughput = Throughput(self._train_seconds(), self.t, self.learner.updates)
         failure = None
         try:
             while self.t < tr.total_steps:
@@ -136,30 +138,18 @@ class SerialTrainer:
 
     def _checkpoint(self) -> None:
         """Everything the rest of the run depends on, written atomically."""
-        state = {
-            "t": self.t, "episodes": self.episodes, "eval_seconds": self.eval_seconds,
-            "seconds": time.monotonic() - self.started,
-            "last_episode": asdict(self.last_episode) if self.last_episode else None,
-            "last_eval": asdict(self.last_eval) if self.last_eval else None,
-            "learner": self.learner.state_dict(), "replay": self.replay.state_dict(),
-            "ensemble": self.ensemble.state_dict() if self.ensemble else None,
-            "schedule": self.schedule.state_dict(), "loop": self.loop.state_dict(),
-            "rng": checkpoint.global_rng_state(), "metrics_bytes": self.metrics.tell(),
-        }
+        state = checkpoint.capture(
+            self, CHECKPOINTED, seconds=time.monotonic() - self.started,
+            last_episode=asdict(self.last_episode) if self.last_episode else None,
+            last_eval=asdict(self.last_eval) if self.last_eval else None,
+            metrics_bytes=self.metrics.tell())
         self.checkpoint_seconds.append(checkpoint.save(self.checkpoint_path, state))
 
     def _restore(self, state: dict[str, Any]) -> None:
-        self.t, self.episodes = state["t"], state["episodes"]
-        self.eval_seconds, self.resumed_seconds = state["eval_seconds"], state["seconds"]
+        self.resumed_seconds = state["seconds"]
         self.last_episode = EpisodeStats(**state["last_episode"]) if state["last_episode"] else None
         self.last_eval = EvalResult(**state["last_eval"]) if state["last_eval"] else None
-        self.learner.load_state_dict(state["learner"])
-        self.replay.load_state_dict(state["replay"])
-        if self.ensemble is not None:
-            self.ensemble.load_state_dict(state["ensemble"])
-        self.schedule.load_state_dict(state["schedule"])
-        self.loop.load_state_dict(state["loop"])
-        checkpoint.set_global_rng_state(state["rng"])  # last: re-simulating the episode draws none
+        checkpoint.restore(self, CHECKPOINTED, state)  # the generators last: re-simulating the episode draws none
         if not self.quiet:
             print(f"[serial {self.cfg.method}] resumed {self.cfg.run_id} at env step {self.t}",
                   flush=True)
@@ -170,27 +160,26 @@ class SerialTrainer:
     def _finish(self, failure: str | None) -> dict[str, Any]:
         cfg, steps = self.cfg, self.t
         train_seconds = self._train_seconds()
-        summary = {
-            "run_id": cfg.run_id, "method": cfg.method,
-            "status": "failed" if failure else "done", "reason": failure,
-            "env_steps": steps, "updates": self.learner.updates, "episodes": self.episodes,
-            "env_steps_per_s": steps / train_seconds,
-            "updates_per_s": self.learner.updates / train_seconds,
-            "updates_per_env_step": self.rate.ratio(steps, self.learner.updates),
-            "wall_seconds": time.monotonic() - self.started,
-            "train_seconds": train_seconds, "eval_seconds": self.eval_seconds,
-            "last_eval_return": self.last_eval.mean_return if self.last_eval else None,
-            "calibration": self.schedule.calibration(),
-            "initial_weights": self.initial_weights,
-            "checkpoint_seconds": max(self.checkpoint_seconds, default=None),
-            "run_dir": str(self.run_dir),
-        }
-        self.metrics.write("summary", steps, **summary)
+        summary = RunSummary(
+            run_id=cfg.run_id, method=cfg.method,
+            status="failed" if failure else "done", reason=failure,
+            env_steps=steps, updates=self.learner.updates, episodes=self.episodes,
+            env_steps_per_s=steps / train_seconds,
+            updates_per_s=self.learner.updates / train_seconds,
+            updates_per_env_step=self.rate.ratio(steps, self.learner.updates),
+            wall_seconds=time.monotonic() - self.started,
+            train_seconds=train_seconds, eval_seconds=self.eval_seconds,
+            last_eval_return=self.last_eval.mean_return if self.last_eval else None,
+            calibration=self.schedule.calibration(),
+            initial_weights=self.initial_weights,
+            checkpoint_seconds=max(self.checkpoint_seconds, default=None),
+            run_dir=str(self.run_dir))
+        self.metrics.write("summary", steps, **summary.to_dict())
         try:
             self.close()
         finally:
-            (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        return summary
+            summary.write(self.run_dir)
+        return summary.to_dict()
 
     def _log_step(self, t: int, values: dict[str, Any], losses: Mapping[str, float]) -> None:
         scalars = guidance_entities(values["lambda"], values["u"], self.schedule.calibration())
@@ -202,9 +191,10 @@ class SerialTrainer:
 
     def _progress(self, step: int, seconds: float, lam: float, u: float | None) -> None:
         episode, last_eval = self.last_episode, self.last_eval
-        rate, upd = step / seconds, self.learner.updates / seconds
-        self.telemetry.scalars(step, {"throughput/env_steps_per_s": rate,
-                                      "throughput/updates_per_s": upd})
+        if self.throughput.update(seconds, step, self.learner.updates):
+            self.telemetry.scalars(step, {"throughput/env_steps_per_s": self.throughput.rates[0],
+                                          "throughput/updates_per_s": self.throughput.rates[1]})
+        rate, upd = self.throughput.rates
         if self.quiet:
             return
         parts = [f"[serial {self.cfg.method}] step {step}/{self.cfg.train.total_steps}",

@@ -1,0 +1,93 @@
+"""summary.json: how a run ended and what it reached, one type and its only writer.
+
+The serial trainer and the learner fill the run's figures; `make up`'s launcher adds the CPU
+shares, the placement and the restarts. A field that does not apply to a run (the cluster's
+lags in a serial run) stays UNSET and is left out of the file; null means "applies, but none"
+(no evaluation yet, no checkpoint written).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+FILENAME = "summary.json"
+
+
+class _Unset:
+    def __repr__(self) -> str:
+        return "UNSET"
+
+
+UNSET: Any = _Unset()  # a field that does not apply to this run: not written
+
+
+def _doc(text: str) -> Any:
+    return field(default=UNSET, metadata={"doc": text})
+
+
+@dataclass
+class RunSummary:
+    """Every field of summary.json, in file order, each with what it means."""
+
+    run_id: str = _doc("the run's id (its directory name under runs/)")
+    method: str = _doc("the method preset")
+    status: str = _doc("done, or failed (then `reason` says why)")
+    reason: str | None = _doc("why the run failed; null when done")
+    env_steps: int | None = _doc("env steps taken into training")
+    updates: int | None = _doc("gradient updates of the GSAC networks")
+    episodes: int | None = _doc("training episodes finished (serial)")
+    env_steps_per_s: float | None = _doc("env_steps over train_seconds")
+    updates_per_s: float | None = _doc("updates over train_seconds")
+    updates_per_env_step: float | None = _doc("the update-to-data ratio reached")
+    wall_seconds: float | None = _doc("seconds from start to the end of the run")
+    train_seconds: float | None = _doc("seconds spent training (serial: wall less evaluation; "
+                                       "cluster: from the first transition in to the last update)")
+    eval_seconds: float | None = _doc("seconds spent evaluating")
+    last_eval_return: float | None = _doc("mean return of the last evaluation")
+    calibration: dict | None = _doc("the schedule's learned references (u_lo, u_hi or tau; serial)")
+    policy_lag: float | None = _doc("mean updates between the policy that acted and the learner's (cluster)")
+    lambda_lag: dict | None = _doc("env steps between the lambda_t used and the learner's count: mean, max (cluster)")
+    max_lambda_lag: int | None = _doc("cluster.max_lambda_lag of the run (cluster)")
+    initial_weights: str | None = _doc("fingerprint of the initial actors and critic")
+    checkpoint_seconds: float | None = _doc("the longest checkpoint write, in seconds")
+    learner_idle_fraction: float | None = _doc("share of training the learner waited (cluster)")
+    learner_waits_s: dict | None = _doc("seconds waited, by reason: data, lambda, boundary (cluster)")
+    learner_cpu_ms_per_update: dict | None = _doc("learner CPU per update: update, replay_sample, rest (cluster)")
+    dropped_payloads: dict | None = _doc("payloads the learner dropped, by reason (cluster)")
+    over_share: dict | None = _doc("rows refused per actor beyond its share (cluster)")
+    surplus_transitions: int | None = _doc("transitions that arrived after the run's last step (cluster)")
+    run_dir: str | None = _doc("the run directory")
+    cpu: dict | None = _doc("CPU seconds and share of each process while training (make up)")
+    placement: dict | None = _doc("the CPU placement chosen and its probes (make up)")
+    restarts: list | None = _doc("services the launcher restarted, with when and why (make up)")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields that apply, in file order."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if getattr(self, f.name) is not UNSET}
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> "RunSummary":
+        """A summary read back; fields this version does not know are ignored."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in values.items() if k in known})
+
+    def write(self, run_dir: Path) -> dict[str, Any]:
+        """Write `run_dir/summary.json`; returns what was written."""
+        values = self.to_dict()
+        (Path(run_dir) / FILENAME).write_text(json.dumps(values, indent=2) + "\n")
+        return values
+
+
+def read(run_dir: Path) -> RunSummary:
+    """A run's summary.json; OSError or ValueError when it has none or it is not JSON."""
+    return RunSummary.from_dict(json.loads((Path(run_dir) / FILENAME).read_text()))
+
+
+def fields_doc() -> list[tuple[str, str]]:
+    """(field, meaning) for every field, in file order: the schema of summary.json."""
+    return [(f.name, f.metadata["doc"]) for f in dataclasses.fields(RunSummary)]
