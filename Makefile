@@ -43,7 +43,7 @@ test: install
 	$(VENV)/bin/lint-imports --no-cache --no-logo
 	$(PY) -m pytest -q
 
-# The tests not marked slow (no real cluster, no long training): well under a minute.
+# The tests not marked slow (no real cluster, no long training).
 test-fast: install
 	$(VENV)/bin/lint-imports --no-cache --no-logo
 	$(PY) -m pytest -q -m "not slow"

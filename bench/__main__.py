@@ -1,4 +1,4 @@
-"""`make bench`: every speed figure of the README, side by side in one run on this machine.
+"""`make bench`: every speed figure of docs/performance.md, side by side in one run on this machine.
 
 1. `sim`: env steps/s of stock vs accelerated highway-env (bench/sim.py);
 2. `update`: the isolated GSAC update rate of every update path, beside its compute bound

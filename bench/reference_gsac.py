@@ -1,4 +1,4 @@
-"""The GSAC learner as first written: one optimiser and one backward per loss, a `.item()` per
+"""The GSAC learner written plainly: one optimiser and one backward per loss, a `.item()` per
 metric, out-of-place ReLUs, in the order of paper Algorithm 1. Kept as the readable reference
 that the equivalence test (tests/test_fast_update.py) and the benchmark (bench/update.py) hold
 the fast `common.algo.gsac.GSACLearner` to.

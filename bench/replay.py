@@ -1,6 +1,6 @@
 """How long a learner's minibatch takes to come out of a full replay (the paper's 50K rows of
 bagsac's columns), from common.algo.replay's one array of whole rows against one array per column
-(the layout it replaced), with the caches evicted before each draw, as an update evicts them
+(the plain layout), with the caches evicted before each draw, as an update evicts them
 in training. Both draw the same rows."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Isolated GSAC update rate of every update path, side by side in one process, one torch
-thread, on one fixed random minibatch: the reference (bench/reference_gsac.py, the update as
-first written: one optimiser and backward per loss), `autograd` (common.algo.gsac: one backward per
+thread, on one fixed random minibatch: the reference (bench/reference_gsac.py, the plain
+update: one optimiser and backward per loss), `autograd` (common.algo.gsac: one backward per
 step, the fused Adam kernel), `manual` (common.algo.manual_gsac: gradients written out, no autograd)
 and `compiled` (manual through torch.compile). The last three are `sac.update`'s choices.
 
@@ -9,7 +9,7 @@ wall clock and by the thread's CPU time (on a shared machine the CPU time is the
 the two: it leaves out the time the process was descheduled). Figures are medians over the
 rounds; a path's speedup is the median of its per-round ratios to the reference. Also reported:
 page faults per update (glibc hands out fresh pages for 128 KB+ tensors whenever it has trimmed
-its heap; a few hundred faults cost ~0.5 ms here), the FLOPs of one update
+its heap; each fault costs time), the FLOPs of one update
 (torch.utils.flop_counter), the sgemm rate on the manual update's own matmul shapes (every mm /
 addmm of one update, replayed back to back), the compute bound they give (FLOPs / that rate)
 and the fraction of it each path reaches (bound / CPU time per update).

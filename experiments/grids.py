@@ -105,7 +105,7 @@ def _grids() -> dict[str, list[RunSpec]]:
         "smoke": cross(("sac", "bagsac", "bagsac-state"), ("mild",), (42,),
                        [[("train.eval_every", 500), ("train.eval_episodes", 2)]],
                        env_id="highway-fast-v0", steps=1_500),
-        # What this repo's README table was made from (highway-fast-v0, 6K steps, seed 42).
+        # Short runs on the fast env (6K steps, seed 42): docs/results.md's quick table.
         "quick": cross(PAPER_METHODS + ("bagsac-state",), PAPER_LEVELS, (42,),
                        env_id="highway-fast-v0", steps=6_000),
         "target-severe-10k": cross(("bagsac", "bagsac-state"), severe, (42,),

@@ -30,7 +30,7 @@ def mutant(name: str, what: str, tests: tuple[str, ...], *patches: tuple[str, st
 
 
 MUTANTS = [
-    # The audit: the 8 bugs the suite missed, and the policy-lag sign.
+    # The update's formulas, and the policy-lag sign.
     mutant("critic-target-pi-c", "guided TD target from pi_c(h') instead of pi_g(s')", UPDATE_TESTS,
            (GSAC, "next_action, next_logp, _ = target_actor(next_x)",
             'next_action, next_logp, _ = self.control(batch["next_history"])'),
@@ -73,8 +73,7 @@ MUTANTS = [
     mutant("policy-lag-sign", "policy lag measured as version - updates", SERVICE_TESTS,
            (LEARNER, "return updates - versions", "return versions - updates")),
 
-    # Seven more classes of the audit: signs, masking, swapped twins, temperature, tau, detach,
-    # percentiles.
+    # Signs, masking, swapped twins, temperature, tau, detach, percentiles.
     mutant("td-no-done-mask", "TD target bootstraps through terminals", UPDATE_TESTS,
            (LOSSES, "gamma * (1.0 - terminal) * soft_value", "gamma * soft_value")),
     mutant("td-entropy-sign", "soft value adds alpha log pi", UPDATE_TESTS,

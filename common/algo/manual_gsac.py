@@ -39,7 +39,7 @@ from common.algo.networks import LOG_STD_MAX, LOG_STD_MIN, SquashedGaussianActor
 Layers = list[nn.Linear]
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 LOG_2 = math.log(2.0)
-# a C++ wrapper calls the kernels: no Python between them (measured: 3.7 against 3.9 ms/update)
+# a C++ wrapper calls the kernels: no Python between them
 COMPILE_OPTIONS = {"cpp_wrapper": True}
 
 
@@ -154,8 +154,8 @@ class ManualGradientGSACLearner(GSACLearner):
     """GSACLearner whose `update` computes every gradient by hand (see the module docstring).
 
     `compiled`: the whole update but its noise draws is one torch.compile graph (Inductor
-    fuses the elementwise tails and the Adam and Polyak steps; the matmuls stay MKL's). One
-    graph instead of three graphs and eager Adam steps: 3.57 against 3.84 ms per update here.
+    fuses the elementwise tails and the Adam and Polyak steps; the matmuls stay MKL's): one
+    graph, not three graphs and eager Adam steps.
     """
 
     def __init__(self, cfg: RunConfig, compiled: bool = False):

@@ -9,9 +9,8 @@ class ReplayBuffer:
     """Ring buffer; `columns` maps a name to its per-row shape (all float32).
 
     The columns share one (capacity, width) array, a row's columns side by side: a sampled
-    row is then one run of memory instead of one scattered piece per column. With the caches
-    cold, as an update leaves them, a 256-row minibatch of a full bagsac replay came out
-    1.31-1.47x faster than from one array per column (`make bench`, section replay).
+    row is then one run of memory instead of one scattered piece per column, which matters with
+    the caches cold, as an update leaves them (`make bench`, section replay; docs/performance.md).
     """
 
     def __init__(self, capacity: int, columns: dict[str, tuple[int, ...]], seed: int):

@@ -139,9 +139,8 @@ class ClusterConfig:
     # measures more env steps/s, probed again every minute
     placement: str = "adaptive"
     # the learner waits rather than update with a lambda_t computed more than this many env
-    # steps before its own count (ensemble-driven schedules only). At 64 the learner with the
-    # compiled update waited on the ensemble 18% of the time (highway-fast-v0, 2 actors); at
-    # 256 8%, the mean lag 34 steps (highway-v0: 10)
+    # steps before its own count (ensemble-driven schedules only; the measurements behind the
+    # default are in docs/performance.md)
     max_lambda_lag: int = 256
     stall_timeout_s: float = 300.0  # the run fails when no env step or update happens this long
     lambda_timeout_s: float = 60.0  # ... or when lambda_t stops arriving while expected

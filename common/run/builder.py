@@ -54,7 +54,7 @@ def make_learner(cfg: RunConfig) -> GSACLearner:
 
 def make_training_learner(cfg: RunConfig) -> GSACLearner:
     """make_learner for a process that trains: a compiled update is compiled before it returns,
-    so that no update waits for it (~20 s the first time on a machine, ~4 s from the cache)."""
+    so that no update waits for it (the first compile on a machine is the slow one)."""
     learner = make_learner(cfg)
     if isinstance(learner, ManualGradientGSACLearner):
         learner.compile_now()

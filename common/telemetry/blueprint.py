@@ -173,10 +173,6 @@ control actor observes of them in orange.
 """
 
 
-def _rolled_contents(raws: list[str]) -> list[str]:
-    return [f"{ROLLING_ROOT}{raw}/**" for raw in raws]
-
-
 def blueprint(cfg: RunConfig, live: bool, rolling: bool = False) -> rrb.Blueprint:
     """The run's layout: the story first (returns, guidance, disagreement, eval metrics, text),
     then losses, throughput and the driving scene. `rolling`: the guidance panels also show the
@@ -192,12 +188,14 @@ def blueprint(cfg: RunConfig, live: bool, rolling: bool = False) -> rrb.Blueprin
     u_contents = ["/guidance/normalised_u", "/guidance/warmup_end"]
     if rolling:
         summary = f"{ROLLING_WINDOW}-step rolling median and P10/P90 over faint per-step dots"
-        lam_name = (f"lambda_t, {summary} (blue; learner's: orange); lambda_min, lambda_max "
-                    "(grey); end of warmup (red)")
+        lam_name = (f"lambda_t, {summary} (blue; learner's: orange, its median only); "
+                    "lambda_min, lambda_max (grey); end of warmup (red)")
         u_name = (f"normalised disagreement clip((u-u_lo)/(u_hi-u_lo), 0, 1), {summary} "
                   "(purple); end of warmup (red)")
-        lam_contents += _rolled_contents(["/guidance/lambda", "/guidance/lambda_used"])
-        u_contents += _rolled_contents(["/guidance/normalised_u"])
+        # the learner's lambda_t is the schedule's a few steps late: its median alone
+        lam_contents += [f"{ROLLING_ROOT}/guidance/lambda/**",
+                         rolling_entity("/guidance/lambda_used", "median")]
+        u_contents += [f"{ROLLING_ROOT}/guidance/normalised_u/**"]
     story = rrb.Horizontal(
         rrb.Vertical(
             _series("returns per episode (training actors) and eval mean, min, max",

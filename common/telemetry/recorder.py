@@ -33,8 +33,7 @@ TIMELINE = layout.TIMELINE
 PROBE_TIMEOUT_S = 1.0  # how long the --live check waits for the viewer's port
 LIVE_FLUSH_S = 2.0  # how long close() waits for a live viewer to take the rest
 # `scalar_rows` holds rows back until this many are queued or the oldest is this old: one send
-# per entity costs about as much for 64 rows as for 8 (the ensemble spent 11% of its CPU in
-# sends of one message's 8 rows)
+# per entity costs about as much for 64 rows as for 8
 ROWS_PER_SEND = 64
 ROWS_MAX_AGE_S = 0.5
 

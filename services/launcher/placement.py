@@ -5,10 +5,9 @@ Two placements:
 - `learner-alone`: the learner on the first CPU by itself, every other process on the rest.
 
 Neither is right everywhere. On 2 cores, highway-fast-v0's env step is cheap and the update is
-the critical path: the learner alone ran 204 env steps/s against 158 shared, because a shared
-learner waits runnable behind short-lived wake-ups on its core (15% of the time, read from
-/proc/<pid>/schedstat) while the other core idles. On highway-v0 the actors need more than
-one core, and the learner alone waited for data 26% of the time (no faster than shared).
+the critical path: a learner alone runs faster, because a shared learner waits runnable behind
+short-lived wake-ups on its core (read from /proc/<pid>/schedstat) while the other core idles.
+On highway-v0 the actors need more than one core, and a learner alone waits for data.
 
 `cluster.placement=adaptive` (the default) therefore measures. Before the first update the
 actors fill the replay on every CPU (shared). As updates begin it puts the learner alone, and
@@ -31,16 +30,13 @@ verdicts:
   the faster is kept for `hold_s`, then checked again.
 Every decision is kept for the run's summary, one per verdict (not one per window).
 
-Probing only when the checks disagree matters: on the fast env every probe of shared cost its
-windows at 120-160 env steps/s against 170-206 alone, and on highway-v0, where the learner
-waits in both placements, the probe's learner-alone windows ran 106 env steps/s against 136
-shared: 6% of a 5,000-step bench run.
+Probing only when the checks disagree matters: every window of a probe spent in the worse
+placement is lost throughput (docs/performance.md has the figures).
 
 A window's speed is the lesser of its env steps/s and its updates/s over `updates_per_step`:
 actors may run up to `cluster.actor_lead` steps ahead of the learner, so while that lead
 grows the env steps overstate what the run sustains, and while the learner works it off its
-updates do. The first probe of a 2-actor highway-v0 run, counted in env steps alone, once
-read 185 env steps/s shared for a run that held 132.
+updates do; counted in env steps alone, a probe can read far more than the run holds.
 """
 
 from __future__ import annotations
