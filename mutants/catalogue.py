@@ -163,8 +163,8 @@ MUTANTS = [
             "if False:")),
     mutant("weights-skip-guiding", "an actor loads only the control actor's weights",
            SERVICE_TESTS,
-           ("services/context.py", '(("control", policy.control), ("guiding", policy.guiding))',
-            '(("control", policy.control),)')),
+           ("common/bus/codec.py", '    for name, module in modules.items():\n        if module is not None:\n            prefix',
+            '    for name, module in modules.items():\n        if module is not None and name == "control":\n            prefix')),
     mutant("actor-adopts-older-weights", "an actor adopts any weights it receives", SERVICE_TESTS,
            (ACTOR, 'newer = [m for m in messages if m.scalars["policy_version"] > version]',
             "newer = list(messages)")),
@@ -275,4 +275,11 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
         except""", """        try:
             pass
         except""")),
+    mutant("schedule-check-ignores-ensemble", "a disagreement-driven schedule runs without the ensemble",
+           ("tests/test_schedule_registry.py",),
+           ("common/algo/guidance.py", "if schedule.needs_disagreement and not cfg.ensemble.enabled:",
+            "if False:")),
+    mutant("replay-stores-receiver-columns", "replay also stores the wire-only bookkeeping columns",
+           ("tests/test_vanilla_sac.py", "tests/test_replay.py"),
+           ("common/algo/transitions.py", "for c in columns(cfg) if c.in_replay}", "for c in columns(cfg)}")),
 ]
