@@ -63,10 +63,12 @@ down:
 status:
 	$(PY) -m services.launcher status
 
-# Open the current (or RUN=<id>) run's recording: all its .rrd files as one recording.
+# Open the current (or RUN=<id>) run in the rerun viewer: every process's .rrd merged into
+# runs/<id>/view/<id>.rrd under the run's blueprint (rebuilt when a source changed; what is
+# missing is said in one line); ARGS go to the viewer, e.g. ARGS="--renderer vulkan".
 view:
 	@test -n "$(RUN)" || { echo "no run: make up first, or make view RUN=<run id>"; exit 1; }
-	$(VENV)/bin/rerun runs/$(RUN)/*.rrd
+	@$(PY) -m common.telemetry.view runs/$(RUN) $(if $(ARGS),-- $(ARGS))
 
 # One serial run of Algorithm 1 in one process, e.g. `make train METHOD=sac LEVEL=severe`.
 train: install

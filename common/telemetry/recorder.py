@@ -1,5 +1,5 @@
 """Rerun telemetry: each process of a run writes `runs/<run_id>/<process>.rrd` with one shared
-application id and recording id, so `rerun runs/<run_id>/*.rrd` opens them as one recording.
+application id and recording id; `make view` (common.telemetry.view) merges them under the run's blueprint.
 
 Scalars are logged on the `env_step` timeline under a fixed set of entity paths (common.telemetry.blueprint
 names and colours them). Rerun 0.41 has no log-scale plot axis, so disagreement is also logged

@@ -35,7 +35,8 @@ processes that log lambda_t every step (the ensemble) spend nothing on it. A liv
 the raw dots only.
 
 The file is rebuilt when a source .rrd (or config.json) changed, appeared or went away since it
-was written (their names, sizes and mtimes are kept beside it in `<id>.json`), else reused.
+was written (their names, sizes and mtimes are kept beside it in `<id>.json`, with a hash of
+this module and of the blueprint's, and rerun's version), else reused.
 What is missing is told in one line: a process of the run with no .rrd yet (a run in progress,
 or a process that died before it wrote), an empty or truncated file. A run folder with no .rrd
 at all is a one-line error.
@@ -44,6 +45,7 @@ at all is a one-line error.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -65,7 +67,6 @@ from common.telemetry.recorder import APPLICATION_ID, TIMELINE
 
 ROLLING_WINDOW = layout.ROLLING_WINDOW  # env steps, centred
 ROLLING_STRIDE = layout.ROLLING_STRIDE  # env steps between the statistics' points
-VIEW_FORMAT = 1  # bump when what build() writes changes: older merged files are rebuilt
 STYLE_COLUMNS = ("SeriesLines:", "SeriesPoints:")
 
 
@@ -112,7 +113,8 @@ def load_config(run_dir: Path) -> tuple[RunConfig | None, str | None]:
     except FileNotFoundError:
         return None, "no config.json"
     except Exception as exc:  # noqa: BLE001 - any bad config: show the data anyway
-        return None, f"config.json unreadable ({str(exc).splitlines()[0][:80]})"
+        why = (str(exc) or type(exc).__name__).splitlines()[0][:80]
+        return None, f"config.json unreadable ({why})"
 
 
 def rolling_percentiles(steps: np.ndarray, values: np.ndarray, window: int = ROLLING_WINDOW,
@@ -167,8 +169,6 @@ def _salvage(path: Path, scratch: Path) -> Path:
 def read_recording(path: Path, scratch: Path) -> tuple[list, set[str], str | None]:
     """The chunks of a .rrd's recording stores, their recording ids, and what went wrong (None:
     nothing). An empty file gives no chunks; a truncated one what comes before the cut."""
-    if path.stat().st_size == 0:
-        return [], set(), f"{path.name} is empty"
     problem = None
     with warnings.catch_warnings():  # a file being written has no footer yet: that is fine
         warnings.filterwarnings("ignore", message=".*no footer.*")
@@ -193,7 +193,8 @@ def _fingerprint(run_dir: Path, srcs: list[Path]) -> dict:
         st = p.stat()
         return [p.name, st.st_size, st.st_mtime_ns]
     config = Path(run_dir) / "config.json"
-    return {"format": VIEW_FORMAT, "window": ROLLING_WINDOW, "stride": ROLLING_STRIDE,
+    code = hashlib.sha1(Path(__file__).read_bytes() + Path(layout.__file__).read_bytes())
+    return {"code": code.hexdigest(), "rerun": rr.__version__,
             "sources": [stamp(p) for p in srcs],
             "config": stamp(config) if config.exists() else None}
 

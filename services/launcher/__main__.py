@@ -230,7 +230,7 @@ def _report(run_dir: Path, cfg: RunConfig, children: Supervisor, cpu: CpuWindow,
             shares = ", ".join(f"{n} {p['share']:.2f}" for n, p in summary["cpu"]["processes"].items())
             print(f"CPU (cores busy while training, of {summary['cpu']['cpus']}): "
                   f"{summary['cpu']['total_share']:.2f} total; {shares}")
-    print(f"recording: rerun {run_dir}/*.rrd   (or: make view)")
+    print(f"recording: make view RUN={cfg.run_id}   (or: python -m common.telemetry.view {run_dir})")
     return 0 if summary["status"] == "done" else 1
 
 
