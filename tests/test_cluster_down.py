@@ -31,7 +31,9 @@ def test_down_mid_run_stops_everything_cleanly(tmp_path):
                           timeout=120)
     assert down.returncode == 0, down.stdout + down.stderr
     out, _ = up.communicate(timeout=60)
-    assert up.returncode == 1  # the run did not complete
+    assert up.returncode == 0, out[-2000:]  # a clean stop is not a failure
+    summary = json.loads((tmp_path / "it-down" / "summary.json").read_text())
+    assert summary["status"] == "stopped" and summary["env_steps"] > 0
     pids = json.loads((tmp_path / "it-down" / "pids.json").read_text())
     assert not [name for name, pid in pids.items() if pid_alive(pid)]
     for name in ("learner-0", "ensemble-0", "actor-0", "actor-1"):

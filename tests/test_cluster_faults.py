@@ -98,8 +98,8 @@ def test_sigterm_to_the_launcher_stops_every_child_and_frees_the_port(tmp_path):
     pids = run.pids()
     run.proc.send_signal(signal.SIGTERM)
     code, summary, out = run.finish(timeout=60)
-    assert code == 1 and summary["status"] == "failed"
-    assert summary["reason"] == "interrupted by SIGTERM"
+    assert code == 0 and summary["status"] == "stopped"  # a clean stop, resumable
+    assert "SIGTERM" in summary["reason"]
     assert not [name for name, pid in pids.items() if pid_alive(pid)]
     with socket.socket() as s:  # nothing listens on the router's port any more
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as servers do: TIME_WAIT is fine

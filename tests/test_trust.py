@@ -62,7 +62,7 @@ def lam(value=0.2, **changes):
     (batch(n=0), "a batch of zero rows"),
 ])
 def test_transitions_outside_the_env_bounds_are_refused(schemas, arrays, reason):
-    payload = wire.encode(schemas.transitions, {"sender": "actor-0", "seq": 0}, arrays)
+    payload = wire.encode(schemas.transitions, {"sender": "actor-0", "seq": 0, "first_batch": True}, arrays)
     with pytest.raises(wire.WireError, match=reason):
         wire.decode(payload, schemas.transitions)
 
@@ -100,18 +100,20 @@ def test_drop_counts_and_log_lines_stay_bounded_under_fresh_sender_names(capsys)
 def test_a_sender_gets_its_share_and_no_more(cfg):
     intake, share = Intake(cfg), actor_share(cfg)
     assert share == 750  # 1.5 x 1000 steps / 2 actors
-    msg = wire.Message("t", {}, {k: np.asarray(v) for k, v in batch(n=500).items()}, origin="actor-0")
-    assert len(intake.take(msg)["reward"]) == 500
-    assert len(intake.take(msg)["reward"]) == 250  # cut at the share
-    assert intake.take(msg) is None
+    rows = {k: np.asarray(v) for k, v in batch(n=500).items()}
+
+    def msg(seq, origin="actor-0"):
+        return wire.Message("t", {"seq": seq, "first_batch": seq == 0}, rows, origin=origin)
+    assert len(intake.take(msg(0))["reward"]) == 500
+    assert len(intake.take(msg(500))["reward"]) == 250  # cut at the share
+    assert intake.take(msg(1000)) is None
     assert intake.over_share == {"actor-0": 250 + 500} and intake.received == {"actor-0": 750}
-    other = wire.Message("t", {}, msg.arrays, origin="actor-1")
-    assert len(intake.take(other)["reward"]) == 500  # each actor has its own share
+    assert len(intake.take(msg(0, "actor-1"))["reward"]) == 500  # each actor has its own share
 
 
 def test_a_policy_version_ahead_of_the_learner_is_refused(cfg):
     arrays = {k: np.asarray(v) for k, v in batch(policy_version=(3, 41)).items()}
-    msg = wire.Message("t", {}, arrays, origin="actor-0")
+    msg = wire.Message("t", {"seq": 0, "first_batch": True}, arrays, origin="actor-0")
     with pytest.raises(wire.WireError, match="policy_version 41 is ahead of the learner's 40"):
         Intake(cfg).take(msg, newest=40)
     assert Intake(cfg).take(msg, newest=41) is not None
@@ -142,7 +144,7 @@ def test_the_sender_is_the_key_not_the_payload(sessions, schemas):
     node = Node(receiver, keys, "learner", "0", dict)
     box = node.inbox(keys.all_transitions, schemas.transitions, 16, senders={"actor-0", "actor-1"})
     time.sleep(0.3)
-    claim = wire.encode(schemas.transitions, {"sender": "actor-0", "seq": 0}, batch())
+    claim = wire.encode(schemas.transitions, {"sender": "actor-0", "seq": 0, "first_batch": True}, batch())
     sender.put(keys.transitions("actor-1"), claim)
     sender.put(keys.transitions("outsider"), claim)
     time.sleep(0.5)

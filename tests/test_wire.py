@@ -31,7 +31,7 @@ def transitions(n=4, seed=0):
 
 
 def raw_message(schemas, **changes):
-    payload = wire.encode(schemas.transitions, {"sender": "a", "seq": 0}, transitions())
+    payload = wire.encode(schemas.transitions, {"sender": "a", "seq": 0, "first_batch": True}, transitions())
     raw = msgpack.unpackb(payload, raw=False)
     for key, value in changes.items():
         if value is DELETE:
@@ -50,7 +50,7 @@ def pack(raw):
 
 def test_transitions_round_trip(schemas):
     data = transitions()
-    msg = wire.decode(wire.encode(schemas.transitions, {"sender": "actor-0", "seq": 3}, data),
+    msg = wire.decode(wire.encode(schemas.transitions, {"sender": "actor-0", "seq": 3, "first_batch": True}, data),
                       schemas.transitions)
     assert msg.sender == "actor-0" and msg.scalars["seq"] == 3
     for k, v in data.items():
@@ -105,7 +105,7 @@ REJECTIONS = [
     ("garbage", lambda s: b"\xc1\xff\x00garbage", "not msgpack"),
     ("not a map", lambda s: pack([1, 2, 3]), "not a msgpack map"),
     ("wrong schema", lambda s: pack(raw_message(s, schema="bagsac.weights")), "schema"),
-    ("wrong version", lambda s: pack(raw_message(s, version=2)), "version 2"),
+    ("wrong version", lambda s: pack(raw_message(s, version=3)), "version 3"),
     ("missing field", lambda s: pack(raw_message(s, seq=DELETE)), "missing field 'seq'"),
     ("wrong field type", lambda s: pack(raw_message(s, seq="x")), "field 'seq'"),
     ("bool as number", lambda s: pack(raw_message(s, seq=True)), "bool"),
@@ -138,7 +138,7 @@ def test_bad_payloads_are_rejected_with_a_reason(schemas, name, make, reason):
 
 
 def test_size_cap(schemas):
-    payload = wire.encode(schemas.transitions, {"sender": "a", "seq": 0}, transitions(n=64))
+    payload = wire.encode(schemas.transitions, {"sender": "a", "seq": 0, "first_batch": True}, transitions(n=64))
     with pytest.raises(wire.WireError, match="exceeds the cap"):
         wire.decode(payload, schemas.transitions, max_bytes=len(payload) - 1)
 

@@ -174,7 +174,10 @@ class Schemas:
         widths = dims(cfg)
         columns = {c.name: ArraySpec(c.dtype, (BATCH, *row_shape(c, widths)), bounds.interval(c.bound))
                    for c in transition_columns(cfg)}
-        self.transitions = Schema("bagsac.transitions", 1, {"sender": str, "seq": int}, columns,
+        # seq: the row offset of the batch's first row among its sender's rows; first_batch:
+        # the first batch of this actor process (a restarted actor numbers from the learner's count)
+        self.transitions = Schema("bagsac.transitions", 2, {"sender": str, "seq": int,
+                                                           "first_batch": bool}, columns,
                                   {"seq": (0, actor_share(cfg))})
         self.episode = Schema("bagsac.episode", 1, {
             "sender": str, "env_step": int, "episode_return": NUMBER, "length": int,

@@ -34,11 +34,19 @@ def checkpoint_path(run_dir: Path, process: str) -> Path:
     return run_dir / CHECKPOINTS / f"{process}.pt"
 
 
-def hold_writer_lock(run_dir: Path, writer: str) -> IO[str]:
+class LockHeld(ConfigError):
+    """A lock someone else holds; `holder` says who ("learner pid 123")."""
+
+    def __init__(self, message: str, holder: str):
+        super().__init__(message)
+        self.holder = holder
+
+
+def hold_writer_lock(run_dir: Path, writer: str, label: str | None = None) -> IO[str]:
     """An exclusive lock on `run_dir/<writer>.lock`, held while the returned file stays open
-    (the OS drops it when the process ends, however it ends). A second process that would write
-    the same files, say a stray learner joining a run as it ends, gets a ConfigError instead of
-    truncating them."""
+    (the OS drops it when the process ends, however it ends), marked `<label> pid <pid>`. A
+    second process that would write the same files, say a stray learner joining a run as it
+    ends, gets a LockHeld (a ConfigError) instead of truncating them."""
     path = run_dir / f"{writer}.lock"
     path.parent.mkdir(parents=True, exist_ok=True)
     lock = path.open("a+")
@@ -48,11 +56,36 @@ def hold_writer_lock(run_dir: Path, writer: str) -> IO[str]:
         lock.seek(0)
         holder = lock.read().strip() or "another process"
         lock.close()
-        raise ConfigError(f"run_id: {holder} already writes the {writer}'s files in {run_dir}") from None
+        raise LockHeld(f"run_id: {holder} already writes the {writer}'s files in {run_dir}",
+                       holder) from None
     lock.seek(0)
     lock.truncate()
-    lock.write(f"{writer} pid {os.getpid()}")
+    lock.write(f"{label or writer} pid {os.getpid()}")
     lock.flush()
+    return lock
+
+
+OWNER = "owner"  # the lock of whoever runs the run: `make up`'s launcher or the serial trainer
+WRITERS = ("learner",)  # processes that write the run's files under a lock of their own
+
+
+def own(run_dir: Path, owner: str) -> IO[str]:
+    """Take `run_dir` for this process (`owner`: launcher or serial) before anything in it is
+    written, deleted or bound: held while the returned file stays open. ConfigError naming the
+    live owner's pid when another process holds the run, or when a learner or serial trainer
+    still writes it (a learner whose launcher was killed)."""
+    try:
+        lock = hold_writer_lock(run_dir, OWNER, label=owner)
+    except ConfigError as exc:
+        raise ConfigError(f"run_id: run {run_dir.name} is live: {exc.holder} owns {run_dir}; "
+                          "nothing was changed (make down stops it)") from None
+    for writer in WRITERS:
+        try:
+            hold_writer_lock(run_dir, writer).close()
+        except ConfigError as exc:
+            lock.close()
+            raise ConfigError(f"run_id: run {run_dir.name} is live: {exc.holder} writes {run_dir}; "
+                              "nothing was changed (make down stops it)") from None
     return lock
 
 

@@ -35,8 +35,9 @@ class RunSummary:
 
     run_id: str = _doc("the run's id (its directory name under runs/)")
     method: str = _doc("the method preset")
-    status: str = _doc("done, or failed (then `reason` says why)")
-    reason: str | None = _doc("why the run failed; null when done")
+    status: str = _doc("done; stopped (a clean stop, `make down`: resumable from `last_checkpoint`); "
+                       "or failed (then `reason` says why)")
+    reason: str | None = _doc("why the run failed or stopped; null when done")
     env_steps: int | None = _doc("env steps taken into training")
     updates: int | None = _doc("gradient updates of the GSAC networks")
     episodes: int | None = _doc("training episodes finished (serial)")
@@ -54,6 +55,8 @@ class RunSummary:
     max_lambda_lag: int | None = _doc("cluster.max_lambda_lag of the run (cluster)")
     initial_weights: str | None = _doc("fingerprint of the initial actors and critic")
     checkpoint_seconds: float | None = _doc("the longest checkpoint write, in seconds")
+    last_checkpoint: int | None = _doc("env step of the newest checkpoint, where a resume "
+                                       "continues (cluster; null: none yet)")
     learner_idle_fraction: float | None = _doc("share of training the learner waited (cluster)")
     learner_waits_s: dict | None = _doc("seconds waited, by reason: data, lambda, boundary (cluster)")
     learner_cpu_ms_per_update: dict | None = _doc("learner CPU per update: update, replay_sample, rest (cluster)")

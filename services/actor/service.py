@@ -60,6 +60,7 @@ LATEST = 2  # ring size of the latest-only inboxes (weights, progress)
 class ActorService:
     def __init__(self, argv: list[str] | None = None):
         self.sent = 0
+        self.published = False  # whether this process has sent a batch yet
         self.sending = False
         self.episodes = 0
         self.evals_done = 0
@@ -196,8 +197,9 @@ class ActorService:
         schema = ctx.schemas.transitions
         columns = {name: np.stack([np.asarray(r[name]) for r in rows]).astype(spec.dtype)
                    for name, spec in schema.arrays.items()}
-        ctx.publish(self.tx, schema, {"seq": self.sent}, columns)
+        ctx.publish(self.tx, schema, {"seq": self.sent, "first_batch": not self.published}, columns)
         self.sent += len(rows)
+        self.published = True
 
     def _run_eval(self) -> None:
         """Score each evaluation snapshot in the order the learner sent them."""

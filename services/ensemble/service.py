@@ -20,10 +20,10 @@ import numpy as np
 from common.run import builder
 from common.run import checkpoint
 from common.algo.guidance import Schedule
-from common.bus.intake import Intake, actor_names
+from common.bus.intake import Intake, actor_names, version_slack
 from services.context import WAIT_NOTICE_S, ServiceContext
 from common.telemetry.recorder import guidance_entities
-from common.bus.wire import Message
+from common.bus.wire import Message, WireError
 
 
 def score_rows(u_batch: np.ndarray, env_step: int, total_steps: int, warmup_origin: int,
@@ -66,12 +66,14 @@ class EnsembleService:
     def __init__(self, argv: list[str] | None = None):
         self.env_step = 0
         self.seen: Counter[str] = Counter()  # per actor: rows scored or known to be missed
+        self.learner: dict[str, Any] | None = None  # the learner's newest progress
         self.scored = 0  # rows this process scored since it started
         self.warmup_origin = 0  # where this process's warmup started (0, or where it joined)
         self.joined = False
         self.last: dict[str, Any] = {}
         self.ctx = ServiceContext("ensemble", argv, __doc__ or "", self.counters)
         ctx, cfg = self.ctx, self.ctx.cfg
+        self.version_slack = version_slack(cfg)
         builder.seed_process(cfg.train.seed, cfg.train.torch_threads)
         self.ensemble = builder.make_ensemble(cfg)
         self.schedule = builder.make_schedule(cfg)
@@ -133,10 +135,25 @@ class EnsembleService:
         if not progress:
             return False
         self.progress.close()
-        self.intake.received.update({k: v for k, v in progress[0].scalars["inserted"].items()
-                                     if k in actor_names(self.ctx.cfg)})
+        self.intake.known({k: v for k, v in progress[0].scalars["inserted"].items()
+                           if k in actor_names(self.ctx.cfg)})
         self.joined = True
         return True
+
+    def _read_progress(self) -> None:
+        """Keep the learner's newest progress: its counts bound what a batch may claim."""
+        latest = self.latest_progress.drain()
+        if latest:
+            self.learner = latest[-1].scalars
+
+    def _learner_view(self, sender: str) -> tuple[int | None, int | None]:
+        """The newest policy version a row may carry and the learner's count of `sender`'s
+        rows, as far as this process knows (the learner's progress is a moment old: the version
+        gets the slack of the rows in flight)."""
+        if self.learner is None:
+            return None, None
+        return (self.learner["policy_version"] + self.version_slack,
+                self.learner["inserted"].get(sender, 0))
 
     def _account(self, msg: Message) -> None:
         """Count the rows before `msg` that never came here: all of a sender's earlier rows when
@@ -152,16 +169,15 @@ class EnsembleService:
         (a router restart drops what is in flight) or sent before this process started, and
         the learner, with the actors waiting for it, would wait for a lambda this recent
         forever."""
-        latest = self.latest_progress.drain()
-        if not latest:
+        if self.learner is None:
             return
-        learner_steps = latest[-1].scalars["env_step"]
+        learner_steps = self.learner["env_step"]
         lost = lost_rows(learner_steps, self.env_step, self.ctx.cfg.cluster.max_lambda_lag,
                          time.monotonic() - self.last_transitions)
         if lost:
-            for actor, count in latest[-1].scalars["inserted"].items():
+            for actor, count in self.learner["inserted"].items():
                 if actor in actor_names(self.ctx.cfg):
-                    self.intake.received[actor] = max(self.intake.received[actor], count)
+                    self.intake.known({actor: count})
                     self.seen[actor] = max(self.seen[actor], count)
             self._go_on_at(learner_steps, f"{lost} transitions the learner took never came "
                                           f"here in {LOST_AFTER_S:.0f} s of quiet")
@@ -192,12 +208,18 @@ class EnsembleService:
                 messages = self.transitions.drain(limit=4)
                 if messages:
                     self.last_transitions = time.monotonic()
+                self._read_progress()
                 for msg in messages:
+                    try:  # the learner's checks, against what the learner last said
+                        arrays = self.intake.take(msg, *self._learner_view(msg.origin))
+                    except WireError as exc:
+                        ctx.node.drops.drop(ctx.keys.transitions(msg.origin), str(exc))
+                        continue
                     self._account(msg)
-                    arrays = self.intake.take(msg)
                     if arrays is not None:
                         self._score(arrays)
                 if not messages:
+                    self._read_progress()
                     self._skip_lost_transitions()
                     if self.env_step == 0:
                         notice = self._idle(notice, f"transitions on {ctx.keys.all_transitions}")

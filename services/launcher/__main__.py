@@ -128,6 +128,7 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
         cfg.validate()
     run_dir = rundir.run_dir_of(cfg)
     try:
+        ownership = rundir.own(run_dir, "launcher")  # held until this launcher exits
         rundir.prepare(run_dir, cfg, args.resume, "learner-0")
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
@@ -189,7 +190,10 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
         stop_processes(session, cfg, children.procs, interrupted or "make up finished")
         if session is not None:
             session.close()
-    return _report(run_dir, cfg, children, cpu, placer, interrupted)
+    try:
+        return _report(run_dir, cfg, children, cpu, placer, interrupted)
+    finally:
+        ownership.close()
 
 
 def _write_pids(run_dir: Path, children: Supervisor) -> None:
@@ -202,15 +206,11 @@ def _write_pids(run_dir: Path, children: Supervisor) -> None:
 def _report(run_dir: Path, cfg: RunConfig, children: Supervisor, cpu: CpuWindow,
             placer: Placer | None, interrupted: str | None) -> int:
     """Complete summary.json (CPU shares, restarts; a failure when the learner left none) and
-    print the outcome; the launcher's exit status: 0 only for a run that is done."""
+    print the outcome; the launcher's exit status: 0 for a run done or stopped cleanly."""
     learner = children.children.get("learner-0")
-    summary = None
-    if not interrupted:
-        try:
-            summary = run_summary.read(run_dir)
-        except (OSError, ValueError):
-            pass
-    if summary is None:
+    try:
+        summary = run_summary.read(run_dir)  # the learner's: done, failed or stopped
+    except (OSError, ValueError):
         why = (f"interrupted by {interrupted}" if interrupted
                else f"the learner exited with code {learner.proc.returncode if learner else '?'} "
                     f"and no summary (see {run_dir / 'logs' / 'learner-0.log'})")
@@ -218,7 +218,12 @@ def _report(run_dir: Path, cfg: RunConfig, children: Supervisor, cpu: CpuWindow,
     summary.cpu, summary.placement = cpu.report(), placer.report() if placer else None
     summary.restarts = children.history
     summary = summary.write(run_dir)
-    if summary["status"] != "done":
+    if summary["status"] == "stopped":
+        where = (f"resume from env step {summary['last_checkpoint']} with make up RESUME={cfg.run_id}"
+                 if summary.get("last_checkpoint") else "no checkpoint yet: start it again")
+        print(f"run {cfg.run_id} stopped ({summary['reason']}) at env step {summary['env_steps']}, "
+              f"{summary['updates']} updates; {where}", flush=True)
+    elif summary["status"] != "done":
         print(f"run {cfg.run_id} FAILED: {summary['reason']}", flush=True)
     else:
         print(f"done: {summary['env_steps']} env steps, {summary['updates']} updates in "
@@ -231,7 +236,7 @@ def _report(run_dir: Path, cfg: RunConfig, children: Supervisor, cpu: CpuWindow,
             print(f"CPU (cores busy while training, of {summary['cpu']['cpus']}): "
                   f"{summary['cpu']['total_share']:.2f} total; {shares}")
     print(f"recording: make view RUN={cfg.run_id}   (or: python -m common.telemetry.view {run_dir})")
-    return 0 if summary["status"] == "done" else 1
+    return 0 if summary["status"] in ("done", "stopped") else 1
 
 
 def _one_decimal(x: float | None) -> str:

@@ -32,10 +32,10 @@ from common.run.summary import RunSummary
 from common.run.throughput import Throughput
 from common.run.acting import ActingPolicy
 from common.bus.session import AliveSet
-from common.config import ConfigError
+from common.config import ConfigError, RunConfig
 from common.run.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
 from common.algo.gsac import to_tensors
-from common.bus.intake import Intake, actor_names, check_versions
+from common.bus.intake import Intake, actor_names, check_versions, rows_in_flight
 from common.algo.rate import UpdateRatio
 from common.bus import codec
 from services.context import WAIT_NOTICE_S, ServiceContext
@@ -82,6 +82,17 @@ def insert_room(env_steps: int, total_steps: int, boundaries: tuple[int, ...]) -
 def policy_lag(updates: int, versions: np.ndarray) -> np.ndarray:
     """How many updates older than the learner's the policy that acted each row is (>= 0)."""
     return updates - versions
+
+
+def lambda_ahead(lambda_step: int, inserted: int, pending: int, cfg: RunConfig) -> str:
+    """Why a lambda_t claiming to have scored `lambda_step` rows cannot be real ("" when it can):
+    the ensemble scores only rows that actors sent, and the rows not yet inserted here are the
+    `pending` ones plus at most `rows_in_flight` per actor on their way."""
+    limit = inserted + pending + cfg.cluster.actors * rows_in_flight(cfg)
+    if lambda_step <= limit:
+        return ""
+    return (f"lambda_t for env step {lambda_step}, beyond the {limit} rows that can exist "
+            f"({inserted} inserted, {pending} pending, the rest in flight)")
 
 
 def lambda_too_old(env_steps: int, lambda_step: int, max_lag: int, warmup_steps: int) -> bool:
@@ -193,6 +204,7 @@ class LearnerService:
         every = cfg.train.checkpoint_every
         self.next_checkpoint = every if 0 < every < cfg.train.total_steps else 0
         self.checkpoint_seconds: list[float] = []
+        self.last_checkpoint: int | None = None  # env step of the newest checkpoint
         self.last_eval_step = 0
         self.last_eval_return: float | None = None
         self.eval_seconds = 0.0  # the eval actor's time spent evaluating, concurrent with training
@@ -254,7 +266,7 @@ class LearnerService:
         keys = self.ctx.keys
         for msg in self.transitions.drain():
             try:
-                arrays = self.intake.take(msg, self.learner.updates)
+                arrays = self.intake.take(msg, self.learner.updates, self.inserted[msg.origin])
             except wire.WireError as exc:
                 self.ctx.node.drops.drop(keys.transitions(msg.origin), str(exc))
                 continue
@@ -262,6 +274,11 @@ class LearnerService:
                 self.pending.append((msg.origin, arrays))
         self._insert()
         for msg in self.lambdas.drain():
+            ahead = lambda_ahead(msg.scalars["env_step"], self.env_steps,
+                                 sum(len(b["reward"]) for _, b in self.pending), self.ctx.cfg)
+            if ahead:
+                self.ctx.node.drops.drop(keys.lam, ahead)
+                continue
             self.lambda_messages += 1
             self.lambda_step = max(self.lambda_step, msg.scalars["env_step"])
             self.watchdog.lambda_arrived()
@@ -363,6 +380,7 @@ class LearnerService:
             self, CHECKPOINTED, lag=[self.lag_sum, self.lag_count], lambda_lag=vars(self.lambda_lag),
             train_seconds=now - (self.first_insert or now), metrics_bytes=self.metrics.tell())
         self.checkpoint_seconds.append(checkpoint.save(self.ctx.checkpoint_path(), state))
+        self.last_checkpoint = self.env_steps
         following = self.next_checkpoint + cfg.train.checkpoint_every
         self.next_checkpoint = following if following < cfg.train.total_steps else 0
         self._insert()
@@ -373,7 +391,8 @@ class LearnerService:
         vars(self.lambda_lag).update(state["lambda_lag"])
         self.first_insert = time.monotonic() - state["train_seconds"]
         checkpoint.restore(self, CHECKPOINTED, state)
-        self.intake.received = Counter(state["inserted"])
+        self.intake.known(state["inserted"])
+        self.last_checkpoint = self.env_steps
         every, total = self.ctx.cfg.train.checkpoint_every, self.ctx.cfg.train.total_steps
         following = self.env_steps + every
         self.next_checkpoint = following if following < total else 0
@@ -414,7 +433,8 @@ class LearnerService:
         ctx = self.ctx
         start = time.monotonic()
         try:
-            self._serve(start)
+            if not self._serve(start):  # a stop from outside (make down, a signal): resumable
+                self._finish(time.monotonic() - start, stopped=ctx.node.stop_reason or "stopped")
             return 0
         except RunFailed as exc:
             self._finish(time.monotonic() - start, failure=str(exc))
@@ -423,7 +443,8 @@ class LearnerService:
             self.metrics.close()
             ctx.close()
 
-    def _serve(self, start: float) -> None:
+    def _serve(self, start: float) -> bool:
+        """Train, evaluate and checkpoint until the run is over (True) or stopped (False)."""
         ctx, cfg = self.ctx, self.ctx.cfg
         last_progress = last_notice = 0.0
         while not ctx.node.stop.is_set():
@@ -448,13 +469,14 @@ class LearnerService:
                         f"updates; waiting for the eval at env step {self._final_eval_step()}")
             if run_over(self.finished_at, now, self.last_eval_step, self._final_eval_step()):
                 self._finish(now - start)
-                return
+                return True
             if not busy:
                 time.sleep(IDLE_SLEEP_S)
                 if self.finished_at is None:  # the seconds slept, however long the sleep was
                     self.waits[wait_reason(self.learner.updates, self.target_updates(),
                                            len(self.pending), self._insert_limit())] += \
                         time.monotonic() - now
+        return False
 
     def _waiting_for(self) -> str:
         """What the learner is waiting for, as a ' | ...' suffix of its status line."""
@@ -490,13 +512,15 @@ class LearnerService:
                      f"{self.rates[0]:.0f} env/s {self.rates[1]:.0f} upd/s | lambda {self.lam:.3f}"
                      f"{self._waiting_for()}")
 
-    def _finish(self, elapsed: float, failure: str | None = None) -> None:
-        """Write the summary (status done, or failed with the reason) and stop the run."""
+    def _finish(self, elapsed: float, failure: str | None = None, stopped: str | None = None) -> None:
+        """Write the summary (status done; failed with the reason; or stopped, with why) and,
+        unless stopped from outside, stop the run."""
         ctx = self.ctx
         training = max((self.finished_at or time.monotonic()) - (self.first_insert or 0.0), 1e-9)
         summary = RunSummary(
             run_id=ctx.cfg.run_id, method=ctx.cfg.method,
-            status="failed" if failure else "done", reason=failure,
+            status="failed" if failure else "stopped" if stopped else "done",
+            reason=failure or stopped,
             env_steps=self.env_steps, updates=self.learner.updates, wall_seconds=elapsed,
             train_seconds=training, env_steps_per_s=self.env_steps / training,
             updates_per_s=self.learner.updates / training,
@@ -506,6 +530,7 @@ class LearnerService:
             lambda_lag=self.lambda_lag.report(), max_lambda_lag=ctx.cfg.cluster.max_lambda_lag,
             initial_weights=self.initial_weights,
             checkpoint_seconds=max(self.checkpoint_seconds, default=None),
+            last_checkpoint=self.last_checkpoint,
             learner_idle_fraction=sum(self.waits.values()) / training,
             learner_waits_s={k: round(self.waits[k], 2) for k in WAIT_REASONS},
             learner_cpu_ms_per_update=self._cpu_per_update(),
@@ -513,6 +538,11 @@ class LearnerService:
             surplus_transitions=self.surplus, run_dir=str(ctx.run_dir))
         self.metrics.write("summary", self.env_steps, **summary.to_dict())
         summary.write(ctx.run_dir)
+        if stopped:
+            ctx.say(f"stopped at env step {self.env_steps}, update {self.learner.updates}; "
+                    + (f"resumable from the checkpoint at env step {self.last_checkpoint}"
+                       if self.last_checkpoint else "no checkpoint yet"))
+            return
         reason = f"run failed: {failure}" if failure else "run complete"
         ctx.publish(ctx.node.publisher(ctx.keys.control, lossless=True), wire.CONTROL,
                     {"command": "stop", "reason": reason})

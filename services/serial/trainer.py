@@ -46,6 +46,7 @@ class SerialTrainer:
         tr = cfg.train
         builder.seed_process(tr.seed, tr.torch_threads)
         self.run_dir = rundir.run_dir_of(cfg)
+        self.ownership = rundir.own(self.run_dir, "serial")  # held until close()
         rundir.prepare(self.run_dir, cfg, resume, "serial")
         rundir.write_config(self.run_dir, cfg)
         self.checkpoint_path = rundir.checkpoint_path(self.run_dir, "serial")
@@ -208,7 +209,10 @@ class SerialTrainer:
         print(" | ".join(parts), flush=True)
 
     def close(self) -> None:
-        self.metrics.close()
-        self.telemetry.close()
-        self.loop.env.close()
-        self.eval_env.close()
+        try:
+            self.metrics.close()
+            self.telemetry.close()
+            self.loop.env.close()
+            self.eval_env.close()
+        finally:
+            self.ownership.close()
