@@ -41,24 +41,29 @@ class RunSummary:
     env_steps: int | None = _doc("env steps taken into training")
     updates: int | None = _doc("gradient updates of the GSAC networks")
     episodes: int | None = _doc("training episodes finished (serial)")
-    env_steps_per_s: float | None = _doc("env_steps over train_seconds")
+    env_steps_per_s: float | None = _doc("env steps over train_seconds")
     updates_per_s: float | None = _doc("updates over train_seconds")
-    updates_per_env_step: float | None = _doc("the update-to-data ratio reached")
+    updates_per_env_step: float | None = _doc("the update-to-data ratio reached: 1.0 at the paper's ratio")
     wall_seconds: float | None = _doc("seconds from start to the end of the run")
     train_seconds: float | None = _doc("seconds spent training (serial: wall less evaluation; "
                                        "cluster: from the first transition in to the last update)")
-    eval_seconds: float | None = _doc("seconds spent evaluating")
+    eval_seconds: float | None = _doc("seconds spent evaluating (the eval actor's, concurrent with training in a cluster)")
     last_eval_return: float | None = _doc("mean return of the last evaluation")
     calibration: dict | None = _doc("the schedule's learned references (u_lo, u_hi or tau; serial)")
     policy_lag: float | None = _doc("mean updates between the policy that acted and the learner's (cluster)")
-    lambda_lag: dict | None = _doc("env steps between the lambda_t used and the learner's count: mean, max (cluster)")
+    lambda_lag: dict | None = _doc("env steps between the lambda_t used and the learner's count: mean, max "
+                                  "(negative when the ensemble is ahead of a learner held at an evaluation "
+                                  "or checkpoint step; cluster)")
     max_lambda_lag: int | None = _doc("cluster.max_lambda_lag of the run (cluster)")
-    initial_weights: str | None = _doc("fingerprint of the initial actors and critic")
+    initial_weights: str | None = _doc("fingerprint of the initial actors and critic (equal in serial and "
+                                        "cluster for a seed)")
     checkpoint_seconds: float | None = _doc("the longest checkpoint write, in seconds")
     last_checkpoint: int | None = _doc("env step of the newest checkpoint, where a resume "
                                        "continues (cluster; null: none yet)")
     learner_idle_fraction: float | None = _doc("share of training the learner waited (cluster)")
-    learner_waits_s: dict | None = _doc("seconds waited, by reason: data, lambda, boundary (cluster)")
+    learner_waits_s: dict | None = _doc("seconds waited while training, by reason: data, lambda (a fresh "
+                                     "enough lambda_t), boundary (rows held at an evaluation or checkpoint "
+                                     "step; cluster)")
     learner_cpu_ms_per_update: dict | None = _doc("learner CPU per update: update, replay_sample, rest (cluster)")
     dropped_payloads: dict | None = _doc("payloads the learner dropped, by reason (cluster)")
     over_share: dict | None = _doc("rows refused per actor beyond its share (cluster)")
@@ -94,3 +99,14 @@ def read(run_dir: Path) -> RunSummary:
 def fields_doc() -> list[tuple[str, str]]:
     """(field, meaning) for every field, in file order: the schema of summary.json."""
     return [(f.name, f.metadata["doc"]) for f in dataclasses.fields(RunSummary)]
+
+
+def markdown_table() -> str:
+    """The fields of summary.json as the Markdown table docs/outputs.md shows."""
+    lines = ["| field | meaning |", "|---|---|"]
+    lines += [f"| `{name}` | {doc} |" for name, doc in fields_doc()]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    print(markdown_table(), end="")
