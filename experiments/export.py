@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.runs import EVALS, META, TRACE, TRACE_COLUMNS, load_run
+from experiments.runs import EVALS, META, TRACE, TRACE_COLUMNS, UnreadableRun, load_run
 
 MAX_POINTS = 2000
 
@@ -60,9 +60,10 @@ def trace_csv(trace: np.ndarray) -> str:
 
 def export_run(run_dir: Path, out: Path) -> Path:
     """Write the compact copy of the finished run in `run_dir` to `out/<run_id>/`."""
-    run = load_run(run_dir)
-    if run is None:
-        raise Refused(f"{run_dir}: not a run directory (no readable config.json)")
+    try:
+        run = load_run(run_dir)
+    except UnreadableRun as exc:
+        raise Refused(f"{run_dir}: not a run directory ({exc})") from None
     if (run_dir / META).exists():
         raise Refused(f"{run_dir}: already a compact export")
     if not run.finished:

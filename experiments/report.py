@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import sys
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -526,8 +527,10 @@ def plot_all(ix: Index, levels, setting_name: str, episodes: int, out: Path
 # ----------------------------------------------------------------------------- main
 
 
-def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False) -> str:
-    found = scan(runs_dir)
+def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False,
+           found: list[Run] | None = None) -> str:
+    """The report of the runs under `runs_dir` (or of `found`, already scanned), written to `out`."""
+    found = scan(runs_dir) if found is None else found
     runs = [r for r in found if r.usable(partial)]
     failed = sorted(r.run_id for r in found if r.failed)
     unfinished = sorted(r.run_id for r in found if not r.finished and not partial)
@@ -564,6 +567,16 @@ def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False)
     return text
 
 
+def runs_in_report(path: Path) -> int | None:
+    """How many runs an existing report.md was made from (None: no report there)."""
+    try:
+        first = path.read_text().splitlines()[0]
+    except (OSError, IndexError):
+        return None
+    words = first.removeprefix("# Report: ").split()
+    return int(words[0]) if words and words[0].isdigit() else None
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m experiments.report", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -574,9 +587,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=None, help="default: <runs-dir>/report")
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--partial", action="store_true", help="include unfinished runs")
+    parser.add_argument("--force", action="store_true",
+                        help="write over a report made from more runs than this one")
     args = parser.parse_args(argv)
     out = args.out or args.runs_dir / "report"
-    print(report(args.runs_dir, out, plots=not args.no_plots, partial=args.partial))
+    found = scan(args.runs_dir)
+    had, usable = runs_in_report(out / "report.md"), sum(r.usable(args.partial) for r in found)
+    if had is not None and usable < had and not args.force:
+        print(f"report: {out / 'report.md'} was made from {had} runs and {args.runs_dir} has "
+              f"{usable} to report; not written over (--force writes it)", file=sys.stderr)
+        raise SystemExit(1)
+    print(report(args.runs_dir, out, plots=not args.no_plots, partial=args.partial, found=found))
     print(f"(written to {out}/report.md, CSVs and PNGs beside it)")
 
 

@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from common.config import RunConfig, config_differences, from_dict, lookup, preset
+from common.config import RunConfig, config_differences, from_saved, lookup, preset
 from common.telemetry.metrics import read_metrics
 
 LAST_N = 5
@@ -68,6 +70,7 @@ class Run:
     activity: LambdaActivity | None
     made: float  # when the run started (its config file's mtime)
     summary: dict[str, Any] = field(default_factory=dict)  # summary.json, {} while unfinished
+    ignored: tuple[str, ...] = ()  # config fields of an older version, no longer known: ignored
 
     @property
     def method(self) -> str:
@@ -173,21 +176,46 @@ def _load_compact(run_dir: Path, cfg: RunConfig, meta: dict[str, Any]) -> Run:
                _read_json(run_dir / "summary.json"))
 
 
-def load_run(run_dir: Path) -> Run | None:
-    """The run in `run_dir`, either layout; None if it has no readable config.json."""
+class UnreadableRun(Exception):
+    """A run directory that cannot be read back; the message says why."""
+
+
+def load_run(run_dir: Path) -> Run:
+    """The run in `run_dir`, either layout, from a config of any version (fields removed since
+    are ignored and listed in `Run.ignored`); UnreadableRun with the reason otherwise."""
     try:
-        cfg = from_dict(json.loads((run_dir / "config.json").read_text()))
-    except (OSError, ValueError):
-        return None
+        cfg, ignored = from_saved(json.loads((run_dir / "config.json").read_text()))
+    except OSError as exc:
+        raise UnreadableRun(f"no readable config.json ({exc.strerror})") from None
+    except ValueError as exc:  # not JSON, or a ConfigError naming the field
+        raise UnreadableRun(f"config.json: {exc}") from None
     meta = _read_json(run_dir / META)
-    return _load_compact(run_dir, cfg, meta) if meta else _load_full(run_dir, cfg)
+    try:
+        run = _load_compact(run_dir, cfg, meta) if meta else _load_full(run_dir, cfg)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UnreadableRun(f"{type(exc).__name__}: {exc}") from None
+    run.ignored = tuple(ignored)
+    return run
 
 
 def scan(root: Path) -> list[Run]:
-    """Every run directly under `root` (either layout; hidden directories skipped), by run id."""
-    dirs = sorted(d for d in root.iterdir() if d.is_dir() and not d.name.startswith(".")) \
-        if root.exists() else []
-    return [r for r in map(load_run, dirs) if r is not None]
+    """Every run directly under `root` (either layout; hidden directories and directories
+    without a config.json, such as report/, skipped), by run id. A run that cannot be read is
+    named on stderr with the reason; fields an older config held are reported once."""
+    dirs = sorted(d for d in root.iterdir() if d.is_dir() and not d.name.startswith(".")
+                  and (d / "config.json").exists()) if root.exists() else []
+    runs, ignored = [], Counter()
+    for d in dirs:
+        try:
+            run = load_run(d)
+        except UnreadableRun as exc:
+            print(f"not read: {d}: {exc}", file=sys.stderr)
+            continue
+        runs.append(run)
+        ignored.update(run.ignored)
+    for name, count in sorted(ignored.items()):
+        print(f"ignored: {name}, no longer a config field, in {count} run(s)", file=sys.stderr)
+    return runs
 
 
 def load_runs(root: Path, partial: bool = False) -> list[Run]:

@@ -27,7 +27,7 @@ from mutants.catalogue import MUTANTS, Mutant
 
 ROOT = Path(__file__).resolve().parent.parent
 SKIP = shutil.ignore_patterns(".git", ".venv", "runs", "bench-results", "__pycache__",
-                              ".pytest_cache", "*.egg-info", "results", "mutants")
+                              ".pytest_cache", "*.egg-info", "mutants")
 PRELOAD = ("numpy", "torch", "gymnasium", "highway_env", "msgpack", "zenoh", "rerun",
            "matplotlib.pyplot", "pytest")
 TIMEOUT_S = 300

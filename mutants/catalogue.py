@@ -297,4 +297,12 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
     mutant("run-without-owner", "a second launcher takes a live run", ("tests/test_run_ownership.py",),
            ("common/run/rundir.py", "        lock = hold_writer_lock(run_dir, OWNER, label=owner)",
             "        lock = open(os.devnull)")),
+    mutant("archive-refuses-removed-fields", "an old config with a field removed since is not read",
+           ("tests/test_archive.py",),
+           ("common/config/fields.py", '                    removed.append(f"{key}.{inner_key}")',
+            '                    set_field(cfg, f"{key}.{inner_key}", inner_value)')),
+    mutant("report-writes-over-more-runs", "the report writes over one made from more runs",
+           ("tests/test_archive.py",),
+           ("experiments/report.py", "if had is not None and usable < had and not args.force:",
+            "if False:")),
 ]

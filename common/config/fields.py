@@ -81,6 +81,26 @@ def update_from_dict(cfg: RunConfig, values: dict[str, Any]) -> RunConfig:
     return cfg
 
 
+def from_saved(values: dict[str, Any]) -> tuple[RunConfig, list[str]]:
+    """A saved config.json of any earlier version, validated, and the dotted fields it holds
+    that this version no longer knows (ignored: a removed field changes nothing here)."""
+    cfg, removed = RunConfig(), []
+    hints = typing.get_type_hints(RunConfig)
+    for key, value in values.items():
+        if key not in hints:
+            removed.append(key)
+        elif isinstance(value, dict) and dataclasses.is_dataclass(hints[key]):
+            known = typing.get_type_hints(hints[key])
+            for inner_key, inner_value in value.items():
+                if inner_key in known:
+                    set_field(cfg, f"{key}.{inner_key}", inner_value)
+                else:
+                    removed.append(f"{key}.{inner_key}")
+        else:
+            set_field(cfg, key, value)
+    return cfg.validate(), removed
+
+
 def from_dict(values: dict[str, Any]) -> RunConfig:
     """Rebuild a RunConfig from `to_dict()` output, validated."""
     return update_from_dict(RunConfig(), values).validate()
