@@ -1,10 +1,12 @@
-"""`python -m experiments.sweep GRID [--jobs N] [--mode serial|cluster] [--update U]`: run a
-named grid.
+"""`python -m experiments.sweep GRID [--jobs N] [--mode serial|cluster] [--update U]
+[--shard K/N]`: run a named grid, or one shard of it.
 
-Runs already complete (status done in `summary.json`, beside a config equal to the spec's) are
-skipped, so an interrupted grid resumes where it stopped; an interrupted run continues from its
-last checkpoint (`--resume`), or starts again from scratch when it has none. Up to `--jobs` runs go at once (serial mode; the cluster uses every core by
-itself, so cluster mode runs one at a time). Overall progress and an ETA are printed every
+Runs already complete (status done in `summary.json`, beside a config equal to the spec's,
+under the runs directory or as a compact result under `--results`) are skipped, so an
+interrupted grid resumes where it stopped; an interrupted run continues from its last
+checkpoint (`--resume`), or starts again from scratch when it has none. Up to `--jobs` runs go
+at once (serial mode; the cluster uses every core by itself, so cluster mode runs one at a
+time). Overall progress and an ETA are printed every
 `--refresh` seconds.
 """
 
@@ -41,8 +43,20 @@ def same_config(spec: RunSpec, runs_dir: Path) -> bool:
                 if MISSING not in (lookup(saved, d, MISSING), lookup(expected, d, MISSING))]
 
 
-def is_complete(spec: RunSpec, runs_dir: Path) -> bool:
-    return same_config(spec, runs_dir) and rundir.status_of(runs_dir / spec.run_id) == "done"
+def is_complete(spec: RunSpec, runs_dir: Path, results: Path | None = None) -> bool:
+    """Whether the spec's run is done: in `runs_dir`, or as a compact result in `results`
+    (experiments.export; committed results count, so another machine does not rerun them)."""
+    return any(same_config(spec, d) and rundir.status_of(d / spec.run_id) == "done"
+               for d in (runs_dir, results) if d is not None)
+
+
+def shard(specs: list[RunSpec], text: str) -> list[RunSpec]:
+    """Every N-th spec from the K-th, for `--shard K/N` (K in 0..N-1): N hosts, or a job
+    array of N tasks, each take one shard and together run the grid exactly once."""
+    k, sep, n = text.partition("/")
+    if not (sep and k.isdigit() and n.isdigit() and 0 <= int(k) < int(n)):
+        raise ValueError(f"--shard: expected K/N with 0 <= K < N, got {text!r}")
+    return specs[int(k)::int(n)]
 
 
 def resumable(spec: RunSpec, runs_dir: Path, mode: str) -> bool:
@@ -114,8 +128,8 @@ def fmt_duration(seconds: float) -> str:
 
 
 def sweep(name: str, specs: list[RunSpec], runs_dir: Path, jobs: int, mode: str, actors: int,
-          refresh: float) -> int:
-    todo = [s for s in specs if not is_complete(s, runs_dir)]
+          refresh: float, results: Path | None = None) -> int:
+    todo = [s for s in specs if not is_complete(s, runs_dir, results)]
     total_steps = sum(s.steps for s in todo)
     print(f"grid {name}: {len(specs)} runs, {len(specs) - len(todo)} already complete, "
           f"{len(todo)} to run ({total_steps} env steps), {jobs} at a time, {mode} mode", flush=True)
@@ -191,21 +205,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--list", action="store_true", help="print the grid's run ids and exit")
     parser.add_argument("--update", choices=UPDATE_MODES,
                         help="sac.update of every run (default: the preset's, manual)")
+    parser.add_argument("--results", type=Path, default=Path("results"),
+                        help="compact results whose runs count as done (default results/)")
+    parser.add_argument("--shard", metavar="K/N",
+                        help="run every N-th run of the grid from the K-th (K = 0..N-1)")
     args = parser.parse_args(argv)
     # Ctrl-C or SIGTERM stops the running runs, also when started in the background (where
     # SIGINT is inherited ignored) or by a supervisor that sends SIGTERM
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
     specs = grid(args.grid, args.update)
+    if args.shard:
+        try:
+            specs = shard(specs, args.shard)
+        except ValueError as exc:
+            parser.error(str(exc))
     if args.list:
         for spec in specs:
-            mark = "done" if is_complete(spec, args.runs_dir) else "todo"
+            mark = "done" if is_complete(spec, args.runs_dir, args.results) else "todo"
             print(f"{mark}  {spec.run_id}")
         return 0
     if args.jobs < 0:
         parser.error("--jobs must be >= 0")
     jobs = 1 if args.mode == "cluster" else (args.jobs or os.cpu_count() or 1)
-    return sweep(args.grid, specs, args.runs_dir, jobs, args.mode, args.actors, args.refresh)
+    return sweep(args.grid, specs, args.runs_dir, jobs, args.mode, args.actors, args.refresh,
+                 args.results)
 
 
 if __name__ == "__main__":

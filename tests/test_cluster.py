@@ -41,8 +41,9 @@ def plain_batch(n=8, sender="actor-1", reward=0.5) -> bytes:
               "terminal": np.zeros(n, "<f4"), "next_history": f4(n, 75), "state": f4(n, 25),
               "next_state": f4(n, 25), "policy_version": np.zeros(n, "<i8"),
               "guided_step": np.zeros(n, "|u1")}
-    return msgpack.packb({"schema": "bagsac.transitions", "version": 1, "sender": sender,
-                          "seq": 0, "arrays": {k: plain_array(v) for k, v in arrays.items()}})
+    return msgpack.packb({"schema": "bagsac.transitions", "version": 2, "sender": sender,
+                          "seq": 0, "first_batch": False,
+                          "arrays": {k: plain_array(v) for k, v in arrays.items()}})
 
 
 def wait_for(predicate, timeout, what):
@@ -147,7 +148,7 @@ def test_the_run_completes_and_reports(cluster):
     assert summary["updates"] == STEPS - 256 + 1  # updates_per_step 1 after learning_starts
     assert summary["updates_per_env_step"] == 1.0
     assert summary["eval_seconds"] > 0  # the eval actor's time, reported by the learner
-    assert "recording: rerun" in cluster["output"]
+    assert f"recording: make view RUN={RUN}" in cluster["output"]
 
 
 def test_the_summary_splits_the_learners_cpu_and_its_waits(cluster):

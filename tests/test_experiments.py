@@ -254,3 +254,30 @@ def test_a_failed_run_is_not_complete_and_an_interrupted_one_resumes_from_its_ch
     assert argv[argv.index("--config") + 1] == str(run_dir / "config.json") and "--resume" in argv
     cluster = command(spec, "cluster", tmp_path, 1, 2, resume=True)
     assert "--resume" in cluster and "--actors" not in cluster  # the run's own config decides
+
+
+def test_a_committed_compact_result_counts_as_done(tmp_path):
+    from experiments.sweep import is_complete
+
+    spec = grid("smoke")[0]
+    results = tmp_path / "results"
+    (results / spec.run_id).mkdir(parents=True)
+    (results / spec.run_id / "config.json").write_text(json.dumps(spec.config("runs").to_dict()))
+    (results / spec.run_id / "summary.json").write_text(json.dumps({"status": "done"}))
+    assert not is_complete(spec, tmp_path / "runs")
+    assert is_complete(spec, tmp_path / "runs", results)
+    (results / spec.run_id / "summary.json").write_text(json.dumps({"status": "failed"}))
+    assert not is_complete(spec, tmp_path / "runs", results)
+
+
+@pytest.mark.parametrize("n", [1, 3, 7])
+def test_the_shards_of_a_grid_cover_it_exactly_once(n):
+    from experiments.sweep import shard
+
+    specs = grid("paper")
+    parts = [shard(specs, f"{k}/{n}") for k in range(n)]
+    assert sorted(s.run_id for part in parts for s in part) == sorted(s.run_id for s in specs)
+    assert sum(map(len, parts)) == len(specs)
+    for bad in ("3", f"{n}/{n}", "-1/2", "a/b"):
+        with pytest.raises(ValueError, match="--shard"):
+            shard(specs, bad)
