@@ -38,6 +38,7 @@ from common.env.spec import dims as env_dims
 from experiments import paper
 from experiments.grids import ALL_METHODS, PAPER_LEVELS, PAPER_SEEDS
 from experiments.runs import LAST_N, LambdaActivity, Run, scan
+from experiments.stats import cell_stats, ranking_note
 
 NA = "n/a"
 
@@ -190,6 +191,20 @@ def main_table(ix: Index, methods, levels) -> Table:
                  "± is the cross-seed std with several seeds, the std over the last 5 evaluations "
                  "with one (the paper's mild/moderate sac, gsac and bagsac are seed 42 only). "
                  "Paper: Table tab:main_results; Δ compares the means.")
+
+
+def intervals_table(ix: Index, methods, level: str) -> Table:
+    """Each method's seeds at `level`: the paper's mean, CV and worst seed, with a 95% bootstrap
+    interval of the mean and the IQM (experiments.stats); overlapping intervals are not ranked."""
+    cells = {m: c for m in methods
+             if (c := cell_stats([r.score for r in ix.get(m, level)])) is not None}
+    rows = [[m, str(c.n), fmt(c.mean), fmt(percent(c.cv), 1, "%"), fmt(c.worst),
+             NA if c.low is None else f"[{c.low:.1f}, {c.high:.1f}]", fmt(c.iqm)]
+            for m, c in sorted(cells.items(), key=lambda kv: -kv[1].mean)]
+    return Table(f"Intervals ({level}, last-5 eval average per seed)",
+                 ["method", "seeds", "mean", "CV", "worst seed", "95% CI of the mean", "IQM"],
+                 rows, "CI: percentile bootstrap over seeds (10,000 resamples); IQM: the mean of "
+                 "the middle half of seeds. " + ranking_note(cells))
 
 
 def multiseed_table(ix: Index, methods, level: str) -> Table:
@@ -402,6 +417,7 @@ def tables_for(ix: Index) -> list[Table]:
     builders: list[Callable[[], Table]] = [
         lambda: main_table(ix, methods, levels),
         *[lambda lv=lv: multiseed_table(ix, methods, lv) for lv in levels],
+        *[lambda lv=lv: intervals_table(ix, methods, lv) for lv in levels],
         lambda: collision_table(ix, methods, levels),
         lambda: activity_table(ix, [m for m in methods if m != "sac"], levels),
         lambda: per_level_table("Driving: mean speed, collision rate, mean |jerk| (last-5 evals)",
