@@ -13,6 +13,7 @@ from typing import Any
 from common.config import RunConfig, env_short, preset, set_field
 
 PAPER_SEEDS = (42, 123, 7)
+MORE_SEEDS = (3, 11)  # the severe table at 5 seeds: the paper's three and two more
 PAPER_LEVELS = ("mild", "moderate", "severe")
 PAPER_METHODS = ("sac", "fixed", "gsac", "bagsac", "linear")
 ALL_METHODS = PAPER_METHODS + ("threshold", "bagsac-state")
@@ -84,16 +85,19 @@ def _grids() -> dict[str, list[RunSpec]]:
         # Table "main results" and the multi-seed table: every method, level and seed.
         "main": cross(ALL_METHODS, PAPER_LEVELS, PAPER_SEEDS),
         "multiseed": cross(ALL_METHODS, severe, PAPER_SEEDS),
-        "ablation-mode": cross(("sac", "gsac", "threshold", "bagsac"), moderate, (42,)),
-        "ablation-ensemble": cross(("bagsac",), moderate, (42,),
+        "severe-5seeds": cross(ALL_METHODS, severe, PAPER_SEEDS + MORE_SEEDS),
+        # The paper's ablations ran one seed; here each at the paper's three.
+        "ablation-mode": cross(("sac", "gsac", "threshold", "bagsac"), moderate, PAPER_SEEDS),
+        "ablation-ensemble": cross(("bagsac",), moderate, PAPER_SEEDS,
                                    [[("ensemble.num_members", n)] for n in (1, 3, 5, 7)]),
-        "ablation-history": cross(("bagsac",), moderate, (42,),
+        "ablation-history": cross(("bagsac",), moderate, PAPER_SEEDS,
                                   [[("pomdp.history_length", k)] for k in (1, 2, 3, 5)]),
-        "ablation-warmup": cross(("bagsac",), severe, (42,),
+        "ablation-warmup": cross(("bagsac",), severe, PAPER_SEEDS,
                                  [[("guidance.warmup_steps", w)] for w in (800, 2000, 3000, 5000)]),
-        "ablation-lambda-max": cross(("bagsac",), moderate, (42,),
+        # what the paper's Limitations ask for: lambda_max and temporally correlated occlusion
+        "ablation-lambda-max": cross(("bagsac",), severe, PAPER_SEEDS,
                                      [[("guidance.lambda_max", v)] for v in (0.1, 0.25, 0.5, 1.0)]),
-        "ablation-occlusion": cross(("bagsac", "bagsac-state", "linear"), severe, (42,),
+        "ablation-occlusion": cross(("bagsac", "bagsac-state", "linear"), severe, PAPER_SEEDS,
                                     [[], [("pomdp.occlusion_mode", "markov"),
                                           ("pomdp.mean_burst_length", 5.0)]]),
         # The paper's "raw (unnormalized) kinematics features" read as `normalize: false`.
@@ -115,6 +119,8 @@ def _grids() -> dict[str, list[RunSpec]]:
     }
     grids["ablations"] = [s for name, g in grids.items() if name.startswith("ablation-") for s in g]
     grids["paper"] = list(dict.fromkeys(grids["main"] + grids["ablations"]))
+    # The whole evidence, each table complete before the next: main, severe at 5 seeds, ablations
+    grids["evidence"] = list(dict.fromkeys(grids["main"] + grids["severe-5seeds"] + grids["ablations"]))
     return grids
 
 

@@ -399,7 +399,7 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
             "Paper: Table tab:ablation_warmup, seed 42, runs separate from its multi-seed table "
             "(its W=800 row is not its s42 bagsac score); here W=800 is the main bagsac run."),
         lambda: ablation_table(
-            "Ablation: lambda_max", ix, "bagsac", "moderate", "guidance.lambda_max",
+            "Ablation: lambda_max", ix, "bagsac", "severe", "guidance.lambda_max",
             (0.1, 0.25, 0.5, 1.0), note=no_paper),
         mode_table,
         occlusion_table,
@@ -570,6 +570,8 @@ def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False,
                          f"{', '.join(sorted(ix.repeats))}\n")
         setting_dir = out / f"{env_id}-{steps}-ev{every}x{episodes}"
         setting_dir.mkdir(parents=True, exist_ok=True)
+        for stale in setting_dir.glob("*.csv"):  # tables are numbered: none may outlive a renumbering
+            stale.unlink()
         for i, table in enumerate(tables_for(ix)):
             parts.append(table.markdown())
             slug = "".join(c if c.isalnum() else "_" for c in table.title.lower()).strip("_")[:60]
