@@ -130,12 +130,6 @@ class Index:
         return sorted((v for m, lv, v in self.groups if (m, lv) == (method, level)),
                       key=lambda v: (v != (), repr(v)))
 
-    def first(self, method: str, level: str) -> Run | None:
-        """The first seed's run of the preset (the one a trace plot draws)."""
-        runs = self.groups.get((method, level, ()), [])
-        self.used.update(r.run_id for r in runs[:1])
-        return runs[0] if runs else None
-
     def take_used(self) -> list[str]:
         used, self.used = sorted(self.used), set()
         return used
@@ -205,6 +199,29 @@ def intervals_table(ix: Index, methods, level: str) -> Table:
                  ["method", "seeds", "mean", "CV", "worst seed", "95% CI of the mean", "IQM"],
                  rows, "CI: percentile bootstrap over seeds (10,000 resamples); IQM: the mean of "
                  "the middle half of seeds. " + ranking_note(cells))
+
+
+def post_warmup_u(runs: list[Run]) -> float | None:
+    """The median u_t after the warmup, every seed's trace pooled."""
+    values = [r.column("u") for r in runs]
+    kept = [v[v[:, 0] >= r.cfg.guidance.warmup_steps, 1] for r, v in zip(runs, values) if len(v)]
+    kept = np.concatenate(kept) if kept else np.empty(0)
+    return float(np.median(kept)) if kept.size else None
+
+
+def disagreement_table(ix: Index, levels) -> Table:
+    """The paper's "lower disagreement than GSAC (~3x gap under severe)": gsac's median u_t
+    after the warmup over bagsac's, per level."""
+    rows = []
+    for lv in levels:
+        gsac, bagsac = post_warmup_u(ix.get("gsac", lv)), post_warmup_u(ix.get("bagsac", lv))
+        ratio = gsac / bagsac if gsac is not None and bagsac else None
+        rows.append([lv, NA if gsac is None else f"{gsac:.3g}", NA if bagsac is None else f"{bagsac:.3g}",
+                     fmt(ratio, 2, "x")])
+    return Table("Ensemble disagreement after the warmup: gsac against bagsac",
+                 ["level", "gsac median u_t", "bagsac median u_t", "gsac / bagsac"], rows,
+                 "u_t in observation units², every seed's trace pooled. Paper: Fig. "
+                 "fig:uncertainty, bagsac lower across all conditions, a ~3x gap under severe.")
 
 
 def multiseed_table(ix: Index, methods, level: str) -> Table:
@@ -419,6 +436,7 @@ def tables_for(ix: Index) -> list[Table]:
         *[lambda lv=lv: multiseed_table(ix, methods, lv) for lv in levels],
         *[lambda lv=lv: intervals_table(ix, methods, lv) for lv in levels],
         lambda: collision_table(ix, methods, levels),
+        lambda: disagreement_table(ix, levels),
         lambda: activity_table(ix, [m for m in methods if m != "sac"], levels),
         lambda: per_level_table("Driving: mean speed, collision rate, mean |jerk| (last-5 evals)",
                                 ix, methods, levels, driving_cell,
@@ -438,14 +456,7 @@ def tables_for(ix: Index) -> list[Table]:
 # ----------------------------------------------------------------------------- plots
 
 
-def smooth(x: np.ndarray, window: int) -> np.ndarray:
-    if len(x) < window or window <= 1:
-        return x
-    kernel = np.ones(window) / window
-    return np.convolve(x, kernel, mode="valid")
-
-
-Series = list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]]  # label, x, y, ±band
+Series = list[tuple[str, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]]  # label, x, y, band
 
 
 def learning_curves(ix: Index, level: str) -> Series:
@@ -457,22 +468,70 @@ def learning_curves(ix: Index, level: str) -> Series:
         steps = sorted({e["env_step"] for r in runs for e in r.evals})
         by_step = [{e["env_step"]: e["mean_return"] for e in r.evals} for r in runs]
         table = np.array([[row.get(s, np.nan) for s in steps] for row in by_step], dtype=float)
-        series.append((f"{m} ({seeds_text(len(runs))})", np.asarray(steps, dtype=float),
-                       np.nanmean(table, axis=0), np.nanstd(table, axis=0)))
+        mean, std = np.nanmean(table, axis=0), np.nanstd(table, axis=0)
+        series.append((f"{m} ({seeds_text(len(runs))})", np.asarray(steps, dtype=float), mean,
+                       (mean - std, mean + std)))
     return series
+
+
+BINS = 100  # a trace plot's points: each the median of its share of the run
+
+
+def binned(runs: list[Run], column: str, total_steps: int) -> tuple[np.ndarray, ...] | None:
+    """A trace column of every seed, pooled in BINS bins of env steps: the bins' centres, and
+    the median, P10 and P90 of the values in each (empty bins dropped)."""
+    data = [r.column(column) for r in runs]
+    data = np.concatenate([d for d in data if len(d)]) if any(len(d) for d in data) else None
+    if data is None:
+        return None
+    edges = np.linspace(0, total_steps, BINS + 1)
+    which = np.clip(np.digitize(data[:, 0], edges) - 1, 0, BINS - 1)
+    rows = [(edges[b:b + 2].mean(), *np.percentile(data[which == b, 1], (50, 10, 90)))
+            for b in range(BINS) if np.any(which == b)]
+    return tuple(np.asarray(col) for col in zip(*rows))
 
 
 def trace_series(ix: Index, level: str, methods, column: str) -> Series:
-    """The first seed's trace column of each method, as a moving average."""
+    """Each method's trace column over training, every seed pooled: the median and the
+    P10-P90 band in each of BINS windows of env steps."""
     series = []
     for m in methods:
-        run = ix.first(m, level)
-        data = run.column(column) if run else np.empty((0, 2))
-        if len(data):
-            window = max(len(data) // 200, 1)
-            series.append((f"{m} (s{run.seed})", smooth(data[:, 0], window),
-                           smooth(data[:, 1], window), None))
+        runs = ix.get(m, level)
+        stats = binned(runs, column, runs[0].cfg.train.total_steps) if runs else None
+        if stats is not None:
+            x, median, p10, p90 = stats
+            series.append((f"{m} ({seeds_text(len(runs))})", x, median, (p10, p90)))
     return series
+
+
+def collision_bars(ix: Index, levels, title: str, episodes: int):
+    """Each method's eval collision rate over its last evaluations, per level: a bar for the
+    mean over seeds and a dot per seed (None when no level has runs)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    per_level = {lv: {m: [100 * float(np.mean(r.last("collision_rate"))) for r in ix.get(m, lv)
+                          if r.last("collision_rate")] for m in ALL_METHODS} for lv in levels}
+    per_level = {lv: {m: v for m, v in cells.items() if v} for lv, cells in per_level.items()}
+    per_level = {lv: cells for lv, cells in per_level.items() if cells}
+    if not per_level:
+        return None
+    fig, ax = plt.subplots(figsize=(9, 4.6), layout="constrained")
+    fig.suptitle(title)
+    width = 0.8 / len(per_level)
+    for k, (lv, cells) in enumerate(per_level.items()):
+        xs = [ALL_METHODS.index(m) + (k - (len(per_level) - 1) / 2) * width for m in cells]
+        bars = ax.bar(xs, [np.mean(v) for v in cells.values()], width, label=lv, alpha=0.7)
+        for x, v in zip(xs, cells.values()):
+            ax.plot([x] * len(v), v, "o", ms=3, color=bars.patches[0].get_facecolor(), mec="black", mew=0.4)
+    ax.set_xticks(range(len(ALL_METHODS)), ALL_METHODS)
+    ax.set_xlabel("method")
+    ax.set_ylabel(f"collision rate (% of {episodes} episodes, last {LAST_N} evals)")
+    ax.legend(title="POMDP level", fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15),
+              ncol=len(per_level), frameon=False)
+    return fig
 
 
 def figure(title: str, panels: dict[str, Series], ylabel: str, log: bool = False):
@@ -493,7 +552,7 @@ def figure(title: str, panels: dict[str, Series], ylabel: str, log: bool = False
         for label, x, y, band in series:
             line, = ax.plot(x, y, label=label)
             if band is not None:
-                ax.fill_between(x, y - band, y + band, alpha=0.15, color=line.get_color())
+                ax.fill_between(x, band[0], band[1], alpha=0.15, color=line.get_color())
         ax.set_title(f"POMDP level: {level}")
         ax.set_xlabel("env step (steps)")
         ax.set_ylabel(ylabel)
@@ -516,15 +575,15 @@ def plot_all(ix: Index, levels, setting_name: str, episodes: int, out: Path
         (f"Learning curves, mean ± std over seeds\n{setting_name}",
          lambda: per_level(lambda lv: learning_curves(ix, lv)),
          f"eval return (reward, mean of {episodes} episodes)", "learning_curves", False),
-        (f"lambda_t (moving average)\n{setting_name}",
+        (f"lambda_t over training, median and P10-P90 of every seed\n{setting_name}",
          lambda: per_level(lambda lv: trace_series(ix, lv, ("bagsac", "threshold", "linear",
                                                              "bagsac-state"), "lambda")),
          "lambda_t (weight, unitless)", "lambda", False),
-        (f"Ensemble disagreement u_t (log scale, moving average)\n{setting_name}",
+        (f"Ensemble disagreement u_t (log scale), median and P10-P90 of every seed\n{setting_name}",
          lambda: per_level(lambda lv: trace_series(ix, lv, ("gsac", "bagsac", "threshold",
                                                              "bagsac-state"), "u")),
          "u_t (obs units²)", "disagreement", True),
-        (f"lambda_t, ensemble target obs vs state (moving average)\n{setting_name}",
+        (f"lambda_t, ensemble target obs vs state, median and P10-P90\n{setting_name}",
          lambda: per_level(lambda lv: trace_series(ix, lv, ("bagsac", "bagsac-state"), "lambda")),
          "lambda_t (weight, unitless)", "target_lambda", False),
     ]
@@ -537,6 +596,14 @@ def plot_all(ix: Index, levels, setting_name: str, episodes: int, out: Path
             fig.savefig(out / f"{name}.png", dpi=110)
             plt.close(fig)
             done.append((out / f"{name}.png", drawn))
+    ix.take_used()
+    fig = collision_bars(ix, levels, f"Eval collision rate, mean over seeds and each seed\n"
+                                     f"{setting_name}", episodes)
+    drawn = ix.take_used()
+    if fig is not None:
+        fig.savefig(out / "collision_rate.png", dpi=110)
+        plt.close(fig)
+        done.append((out / "collision_rate.png", drawn))
     return done
 
 

@@ -163,7 +163,7 @@ def test_report_from_results_equals_report_from_runs(tmp_path):
     assert "| bagsac | moderate | num_members=1 | s42 | n/a |" in ours
     assert ours.replace(str(runs), "DIR") == theirs.replace(str(results), "DIR")
     csvs = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*.csv"))
-    assert len(csvs) == 16  # the intervals at each of the 3 levels among them
+    assert len(csvs) == 17  # among them the intervals at each of the 3 levels and the disagreement
     for path in csvs:
         assert (tmp_path / "a" / path).read_text() == (tmp_path / "b" / path).read_text()
     pngs = {p.name for p in (tmp_path / "b").rglob("*.png")}
@@ -196,7 +196,8 @@ def test_plots_leave_out_panels_without_data(tmp_path):
     write_run(tmp_path, "sac", "severe", 42, [10.0, 20.0, 30.0, 40.0, 50.0])  # no lambda trace
     report(tmp_path, tmp_path / "o")
     pngs = {p.name: p for p in (tmp_path / "o").rglob("*.png")}
-    assert set(pngs) == {"learning_curves.png"}  # the lambda and u plots have no data at all
+    # the lambda and u plots have no data at all; the evaluations give returns and collisions
+    assert set(pngs) == {"learning_curves.png", "collision_rate.png"}
     height, width = imread(pngs["learning_curves.png"]).shape[:2]
     assert width < 1.8 * height  # one panel (severe), not three (two are 2.2x as wide as high)
 
@@ -227,4 +228,4 @@ def test_the_report_names_the_runs_of_each_plot(tmp_path):
     after = {Path(line.split("(")[1].rstrip(")")).name: text.split(line, 1)[1].split("\n")[2]
              for line in text.splitlines() if line.startswith("![")}
     assert after["learning_curves.png"] == "Runs (2): bagsac-mild-s123, bagsac-mild-s42"
-    assert after["lambda.png"] == "Runs (1): bagsac-mild-s42"  # the trace plots draw one seed
+    assert after["lambda.png"] == "Runs (2): bagsac-mild-s123, bagsac-mild-s42"  # every seed pooled

@@ -28,3 +28,19 @@ def test_only_separated_intervals_are_ranked():
     assert ranking_note(cells) == ("Intervals separate: a > c, b > c. "
                                    "Intervals overlap, not ranked: a / b.")
     assert cells["a"].overlaps(cells["b"]) and not cells["b"].overlaps(cells["c"])
+
+
+def test_trace_bins_pool_every_seed_into_median_and_p10_p90():
+    from types import SimpleNamespace
+
+    from experiments.report import BINS, binned
+
+    steps = np.arange(1000, dtype=float)
+    seeds = [SimpleNamespace(column=lambda name, k=k: np.stack([steps, steps % 10 + k], axis=1))
+             for k in (0.0, 100.0)]
+    x, median, p10, p90 = binned(seeds, "u", total_steps=1000)
+    assert len(x) == BINS and x[0] == pytest.approx(5.0)  # 10-step bins, centred
+    both = np.concatenate([np.arange(10.0), np.arange(10.0) + 100])
+    assert median[0] == pytest.approx(np.median(both))  # both seeds in one bin
+    assert (p10[0], p90[0]) == pytest.approx(tuple(np.percentile(both, (10, 90))))
+    assert binned([SimpleNamespace(column=lambda name: np.empty((0, 2)))], "u", 1000) is None
