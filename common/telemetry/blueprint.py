@@ -31,7 +31,8 @@ FAINT_ALPHA = 70  # the raw dots of a rolled series: its colour at this opacity 
 # The series that change every step and get a rolling median and P10/P90 in the view
 # (common.telemetry.view derives them as `rolling_entity(raw, stat)`), over ROLLING_WINDOW env
 # steps centred on each point of a grid every ROLLING_STRIDE env steps.
-ROLLED = ("/guidance/lambda", "/guidance/lambda_used", "/guidance/normalised_u")
+ROLLED = ("/guidance/lambda", "/guidance/lambda_used", "/guidance/normalised_u",
+          "/disagreement/log10_u")
 ROLLING_ROOT = "/rolling"
 ROLLING_STATS = {"p10": 10.0, "median": 50.0, "p90": 90.0}  # stat -> percentile
 ROLLING_WINDOW = 500
@@ -57,7 +58,7 @@ SERIES: dict[str, tuple[str, str, tuple[int, int, int]]] = {
     "/guidance/lambda_max": ("lines", "lambda_max", GREY),
     "/guidance/warmup_end": ("lines", "end of warmup (W)", RED),
     "/guidance/normalised_u": ("faint", "clip((u-u_lo)/(u_hi-u_lo), 0, 1)", PURPLE),
-    "/disagreement/log10_u": ("lines", "log10 u_t", PURPLE),
+    "/disagreement/log10_u": ("faint", "log10 u_t", PURPLE),
     "/disagreement/log10_u_lo": ("lines", "log10 u_lo (P10 of warmup)", GREEN),
     "/disagreement/log10_u_hi": ("lines", "log10 u_hi (P90 of warmup)", RED),
     "/disagreement/log10_tau": ("lines", "log10 tau (warmup median)", RED),
@@ -196,6 +197,11 @@ def blueprint(cfg: RunConfig, live: bool, rolling: bool = False) -> rrb.Blueprin
         lam_contents += [f"{ROLLING_ROOT}/guidance/lambda/**",
                          rolling_entity("/guidance/lambda_used", "median")]
         u_contents += [f"{ROLLING_ROOT}/guidance/normalised_u/**"]
+        u_log_name = f"log10 disagreement u_t (Eq. 4), {summary}, with u_lo and u_hi"
+        u_log_contents = ["/disagreement/**", f"{ROLLING_ROOT}/disagreement/log10_u/**"]
+    else:
+        u_log_name = "log10 disagreement u_t (Eq. 4) with u_lo and u_hi"
+        u_log_contents = ["/disagreement/**"]
     story = rrb.Horizontal(
         rrb.Vertical(
             _series("returns per episode (training actors) and eval mean, min, max",
@@ -204,8 +210,7 @@ def blueprint(cfg: RunConfig, live: bool, rolling: bool = False) -> rrb.Blueprin
             rrb.Horizontal(
                 _series(lam_name, lam_contents, total, legend=None, y_range=(-0.02, lam_top)),
                 _series(u_name, u_contents, total, legend=None, y_range=(-0.02, 1.05))),
-            _series("log10 disagreement u_t (Eq. 4) with u_lo and u_hi",
-                    ["/disagreement/**"], total, legend="LeftBottom"),
+            _series(u_log_name, u_log_contents, total, legend="LeftBottom"),
             rrb.Horizontal(
                 _series("eval collision rate (fraction of episodes, red); training episodes "
                         "that crashed (1) or not (0), grey dots",

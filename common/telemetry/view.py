@@ -18,7 +18,7 @@ one file holding everything opens as designed. So this module writes one:
    processes' `<process>.<n>.rrd` too), read with `rerun.chunk.RrdReader`. A file that a running
    (or killed) process is writing may end in a half-written message, which RrdReader refuses:
    `rerun rrd merge --continue-on-error` recovers what comes before it;
-3. the rolling statistics of the ROLLED series (lambda_t, the learner's lambda_t, the
+3. the rolling statistics of the ROLLED series (lambda_t, the learner's lambda_t, log10 u_t, the
    normalised disagreement; common.telemetry.blueprint): for each, its median, P10 and P90
    over a window of ROLLING_WINDOW = 500 env steps centred on each point of a grid every
    ROLLING_STRIDE = 50 env steps (window [g - 250, g + 250); at the ends of a series it holds
