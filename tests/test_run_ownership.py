@@ -40,7 +40,7 @@ def test_a_second_launch_on_a_live_run_changes_nothing_and_down_stops_it_resumab
 
     second = subprocess.run(
         [sys.executable, "-m", "services.launcher", "up", "--method", "bagsac", "--steps", "3000",
-         "--run-id", "owned", "--runs-dir", str(tmp_path), "--port", str(PORT + 1)],
+         "--run-id", "owned", "--runs-dir", str(tmp_path), "--port", str(PORT)],
         capture_output=True, text=True, timeout=120)
     assert second.returncode == 2
     assert second.stderr.strip().splitlines() == [
