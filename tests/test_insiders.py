@@ -61,7 +61,7 @@ def test_a_replayed_batch_is_refused_and_moves_no_count(cfg):
 
 def test_a_restart_starts_no_lower_than_the_learners_count_less_the_rows_in_flight(cfg):
     intake, slack = Intake(cfg), rows_in_flight(cfg)
-    intake.known({"actor-0": 1000})
+    intake.take(batch(cfg, 1000, first_batch=True), learner_rows=1000)  # joined a run under way
     with pytest.raises(wire.WireError, match=rf"^a restart at row 0, below .* \({1000 - slack}\)"):
         intake.take(batch(cfg, 0, first_batch=True), learner_rows=1000)
     with pytest.raises(wire.WireError, match="a replay"):  # not marked as a restart
@@ -71,11 +71,21 @@ def test_a_restart_starts_no_lower_than_the_learners_count_less_the_rows_in_flig
 
 
 def test_a_forged_jump_ahead_is_refused_so_real_rows_are_no_replays(cfg):
-    intake = Intake(cfg)
-    intake.known({"actor-0": 400})
+    intake, limit = Intake(cfg), 2 * rows_in_flight(cfg)
+    intake.take(batch(cfg, 0, first_batch=True))
     with pytest.raises(wire.WireError, match="jump ahead of row 400"):
-        intake.take(batch(cfg, 400 + rows_in_flight(cfg) + 1))
-    assert intake.take(batch(cfg, 400 + rows_in_flight(cfg))) is not None  # batches lost on the way
+        intake.take(batch(cfg, 400 + limit + 1), learner_rows=400)
+    assert intake.next_row["actor-0"] == 8
+    # rows lost on the way, with the learner's count a moment old: taken
+    assert intake.take(batch(cfg, 400 + limit), learner_rows=400) is not None
+
+
+def test_a_receiver_that_missed_rows_follows_the_learners_count(cfg):
+    """A receiver cut off for a while (its own link down in a router restart) has an old last
+    row; the learner's count says how far the sender really got."""
+    intake = Intake(cfg)
+    intake.take(batch(cfg, 0, first_batch=True))
+    assert intake.take(batch(cfg, 3000), learner_rows=2990) is not None
 
 
 def test_both_receivers_refuse_a_policy_version_the_learner_never_published(cfg):

@@ -52,9 +52,10 @@ class Intake:
     refused. The one exception is said explicitly: the first batch of an actor process
     (`first_batch`) may start lower, because a restarted actor numbers from the learner's count of
     its rows; it may not start below that count less the rows that can have been in flight
-    when its predecessor died. Nor may a batch start further ahead than the rows in flight
-    could have left a gap (batches lost on the way): a forged jump would make the sender's
-    real rows look like replays."""
+    when its predecessor died. Nor may a batch start further ahead of the sender's rows known
+    here (its last batch, or the learner's count of its rows) than twice the rows in flight:
+    once for the rows that can be lost on the way (a router restart), once for a learner's
+    count a moment old. A forged jump would make the sender's real rows look like replays."""
 
     def __init__(self, cfg: RunConfig, received: dict[str, int] | None = None):
         self.share = actor_share(cfg)
@@ -66,10 +67,10 @@ class Intake:
 
     def known(self, rows: dict[str, int]) -> None:
         """Take the learner's counts of each sender's rows (a resume, or a receiver joining a
-        run under way): what it had counts as taken."""
+        run under way): what it had counts against the sender's share. Row order is learned
+        from the batches themselves: some sent before the count may still be on their way."""
         for sender, count in rows.items():
             self.received[sender] = max(self.received[sender], count)
-            self.next_row[sender] = max(self.next_row[sender], count)
 
     def take(self, msg: Message, newest: int | None = None,
              learner_rows: int | None = None) -> dict[str, np.ndarray] | None:
@@ -89,8 +90,9 @@ class Intake:
             if seq < floor:
                 raise WireError(f"a restart at row {seq}, below the learner's count of this "
                                 f"actor's rows less those that can be in flight ({floor})")
-        elif seq > expected + self.in_flight:
-            raise WireError(f"rows from {seq} jump ahead of row {expected} by more than the "
+        elif seq > max(expected, learner_rows or 0) + 2 * self.in_flight:
+            known = max(expected, learner_rows or 0)
+            raise WireError(f"rows from {seq} jump ahead of row {known} by more than twice the "
                             f"{self.in_flight} rows that can be in flight")
         self.next_row[msg.origin] = seq + n
         room = self.share - self.received[msg.origin]
