@@ -306,4 +306,8 @@ mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ig
            ("tests/test_archive.py",),
            ("experiments/report.py", "if had is not None and usable < had and not args.force:",
             "if False:")),
+    mutant("clean-stop-is-a-failure", "make up exits non-zero after make down stopped the run",
+           ("tests/test_run_ownership.py",),
+           ("services/launcher/__main__.py", 'return 0 if summary["status"] in ("done", "stopped") else 1',
+            'return 0 if summary["status"] == "done" else 1')),
 ]

@@ -91,3 +91,23 @@ def test_a_run_has_one_owner_at_a_time(tmp_path):
         rundir.own(tmp_path / "r", "serial")
     first.close()
     rundir.own(tmp_path / "r", "serial").close()
+
+
+def test_a_stopped_run_is_reported_as_resumable_not_failed(tmp_path, capsys):
+    from types import SimpleNamespace
+
+    from common.config import preset
+    from common.run.summary import RunSummary
+    from services.launcher.__main__ import _report
+
+    cfg = preset("bagsac")
+    cfg.run_id = "r"
+    RunSummary(run_id="r", method="bagsac", status="stopped", reason="stop from cluster: make down",
+               env_steps=700, updates=500, last_checkpoint=400).write(tmp_path)
+    children = SimpleNamespace(children={}, history=[])
+    code = _report(tmp_path, cfg, children, SimpleNamespace(report=lambda: None), None, None)
+    assert code == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "stopped" and summary["last_checkpoint"] == 400
+    assert "run r stopped (stop from cluster: make down) at env step 700, 500 updates; resume " \
+           "from env step 400 with make up RESUME=r" in capsys.readouterr().out
