@@ -135,6 +135,7 @@ class EnsembleService:
         if not progress:
             return False
         self.progress.close()
+        self.learner = progress[0].scalars  # until the latest-progress inbox has a newer one
         self.intake.known({k: v for k, v in progress[0].scalars["inserted"].items()
                            if k in actor_names(self.ctx.cfg)})
         self.joined = True
