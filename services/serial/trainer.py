@@ -10,7 +10,6 @@ from __future__ import annotations
 import time
 from dataclasses import asdict
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
