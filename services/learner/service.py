@@ -273,9 +273,9 @@ class LearnerService:
             if arrays is not None:
                 self.pending.append((msg.origin, arrays))
         self._insert()
+        pending = sum(len(b["reward"]) for _, b in self.pending)
         for msg in self.lambdas.drain():
-            ahead = lambda_ahead(msg.scalars["env_step"], self.env_steps,
-                                 sum(len(b["reward"]) for _, b in self.pending), self.ctx.cfg)
+            ahead = lambda_ahead(msg.scalars["env_step"], self.env_steps, pending, self.ctx.cfg)
             if ahead:
                 self.ctx.node.drops.drop(keys.lam, ahead)
                 continue
