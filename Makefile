@@ -26,9 +26,14 @@ RESULTS ?=
 
 .PHONY: install test test-fast mutants up down status view train experiment report export bench certs clean
 
-# Idempotent and silent once installed; reinstalls when pyproject.toml changes.
-install: $(STAMP)
+# Idempotent and silent once installed; reinstalls when pyproject.toml changes, and rebuilds
+# the compiled simulator when its source changes (where it cannot be built, one line says why).
+CORE_STAMP := $(VENV)/.core-built
+install: $(STAMP) $(CORE_STAMP)
 	@:
+
+$(CORE_STAMP): common/env/fastsim/core.cpp $(STAMP)
+	@$(PY) -m common.env.fastsim.build --stamp $(CORE_STAMP)
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)

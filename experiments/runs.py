@@ -29,7 +29,8 @@ META, EVALS, TRACE = "meta.json", "evals.jsonl", "trace.csv"
 # fields that never make a run a variant of its method
 NOT_A_VARIANT = {"run_id", "method", "runs_dir", "pomdp.level", "env.env_id", "train.seed",
                  "train.total_steps", "train.progress_every", "train.torch_threads",
-                 "train.eval_every", "train.eval_episodes", "train.log_every", "env.accelerated"}
+                 "train.eval_every", "train.eval_episodes", "train.log_every", "env.accelerated",
+                 "env.compiled"}
 CLUSTER_FIELDS_PREFIX = "cluster."
 
 

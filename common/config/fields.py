@@ -107,9 +107,10 @@ def from_dict(values: dict[str, Any]) -> RunConfig:
 
 
 # Fields that may differ between the processes of one run: they change speed or paths, not
-# results (env.accelerated's trajectories are bit-identical to stock highway-env's).
+# results (env.accelerated's and env.compiled's trajectories are bit-identical to stock
+# highway-env's).
 PROCESS_LOCAL_FIELDS = ("runs_dir", "train.progress_every", "train.torch_threads",
-                        "env.accelerated", "cluster.placement")
+                        "env.accelerated", "env.compiled", "cluster.placement")
 
 
 def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:

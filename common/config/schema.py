@@ -34,6 +34,9 @@ class EnvConfig:
     observed_vehicles: int = 5
     highway_config: dict[str, Any] = field(default_factory=dict)
     accelerated: bool = True  # common.env.fastsim's bit-identical simulator; false: stock highway-env
+    # With accelerated: its C++ core (built by `make install`; where it cannot be used, one line
+    # says why and the numpy path runs); false: the numpy path. Both are bit-identical.
+    compiled: bool = True
     # The paper's "raw (unnormalized) kinematics features", read two ways. True: highway-env's
     # Kinematics normalisation (x, y, vx, vy mapped into [-1, 1]; sigma in those units, so
     # sigma 0.1 is ~20 m on x and ~8 m/s on vx). False: metres and m/s, sigma in metres and m/s.

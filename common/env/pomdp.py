@@ -21,7 +21,8 @@ from common.env.spec import KINEMATIC_FEATURES, check_installed
 
 def make_highway(env_cfg: EnvConfig) -> gym.Env:
     """A highway-env instance with Kinematics observations and continuous actions; accelerated
-    (common.env.fastsim, bit-identical) unless `env_cfg.accelerated` is false."""
+    (common.env.fastsim, bit-identical; its compiled core unless `env_cfg.compiled` is false)
+    unless `env_cfg.accelerated` is false."""
     config = {
         "observation": {
             "type": "Kinematics",
@@ -37,7 +38,7 @@ def make_highway(env_cfg: EnvConfig) -> gym.Env:
     }
     if env_cfg.accelerated:
         check_installed(env_cfg)
-        return fastsim.make_env(env_cfg.env_id, config)
+        return fastsim.make_env(env_cfg.env_id, config, compiled=env_cfg.compiled)
     return gym.make(env_cfg.env_id, config=config)
 
 

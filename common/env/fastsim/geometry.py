@@ -43,6 +43,8 @@ class StraightRoad:
         if len(roads) != 1:
             raise UnsupportedScene(f"accelerated highway-env needs a single road, got {len(roads)}")
         _from, _to, lanes = roads[0]
+        if _from == _to:  # then no road would follow it (follow_road keeps the target lane)
+            raise UnsupportedScene("accelerated highway-env needs a road between two nodes")
         for lane in lanes:
             if type(lane) is not StraightLane or lane.direction.tolist() != [1.0, 0.0] \
                     or lane.direction_lateral.tolist() != [0.0, 1.0] or lane.heading != 0.0:
