@@ -24,7 +24,7 @@ GRID ?= smoke
 JOBS ?= 1
 RESULTS ?=
 
-.PHONY: install test test-fast mutants up down status view train experiment report export bench certs clean
+.PHONY: install test test-fast mutants up down status view train experiment report export bench bench-peer certs clean
 
 # Idempotent and silent once installed; reinstalls when pyproject.toml changes, and rebuilds
 # the compiled simulator when its source changes (where it cannot be built, one line says why).
@@ -99,6 +99,13 @@ export: install
 # writes bench-results/bench.json and bench.png, e.g. `make bench ARGS="--only sim"`.
 bench: install
 	$(PY) -m bench $(ARGS)
+
+# The bench's peer row, EnvPool's C++ highway envs, in an environment of its own (.venv-peer):
+# never a dependency of the project.
+bench-peer:
+	@test -x .venv-peer/bin/python || $(PYTHON) -m venv .venv-peer
+	@.venv-peer/bin/python -m pip install --quiet --disable-pip-version-check \
+		-r bench/peer-requirements.txt && echo "EnvPool installed into .venv-peer"
 
 # Across machines: a CA, the router's and each service's certificate and credentials file, and
 # the router config (mutual TLS, access control) under certs/ (git-ignored, keys mode 600),

@@ -1,6 +1,7 @@
 """`make bench`: every speed figure of docs/performance.md, side by side in one run on this machine.
 
-1. `sim`: env steps/s of stock vs accelerated highway-env (bench/sim.py);
+1. `sim`: env steps/s of stock highway-env, the numpy and the compiled accelerated simulator,
+   and EnvPool as a peer where `make bench-peer` installed it (bench/sim.py);
 2. `update`: the isolated GSAC update rate of every update path, beside its compute bound
    (bench/update.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
    `replay`: a minibatch out of a full 50K replay, whole-row store against column arrays
@@ -48,9 +49,9 @@ def machine() -> str:
 def bench_sim(args: argparse.Namespace) -> dict:
     rows = {}
     for env_id in ENVS:
-        rows[env_id] = r = sim.compare(env_id, args.sim_steps, rounds=2)
-        print(f"  sim {env_id:16s} stock {r['stock_steps_per_s']:7.1f}  accelerated "
-              f"{r['accelerated_steps_per_s']:7.1f} env steps/s  ({r['ratio']:.1f}x)", flush=True)
+        rows[env_id] = r = sim.compare(env_id, args.sim_steps, rounds=2,
+                                       stock_steps=args.stock_steps)
+        print(f"  sim {sim.describe(r)}", flush=True)
     return rows
 
 
@@ -145,7 +146,10 @@ def main() -> None:
     parser.add_argument("--method", default="bagsac")
     parser.add_argument("--level", default="moderate")
     parser.add_argument("--steps", type=int, default=5000, help="env steps of each throughput run")
-    parser.add_argument("--sim-steps", type=int, default=600, help="env steps of each sim measurement")
+    parser.add_argument("--sim-steps", type=int, default=3000,
+                        help="env steps of each accelerated and peer sim measurement")
+    parser.add_argument("--stock-steps", type=int, default=300,
+                        help="env steps of each stock highway-env measurement")
     parser.add_argument("--port", type=int, default=7547)
     parser.add_argument("--update", default="compiled", choices=UPDATE_MODES,
                         help="sac.update of the throughput runs, serial and cluster alike")

@@ -32,12 +32,19 @@ def draw(result: dict, path: Path) -> None:
         if name == "sim":
             labels, values, colours = [], [], []
             for env_id, row in data.items():
-                labels += [f"{env_id}\nstock", f"{env_id}\naccelerated"]
-                values += [row["stock_steps_per_s"], row["accelerated_steps_per_s"]]
-                colours += ["#9e9e9e", "#1f77b4"]
+                series = [("stock", "stock_steps_per_s", "#9e9e9e"),
+                          ("numpy", "numpy_steps_per_s", "#9ecae1"),
+                          ("compiled", "accelerated_steps_per_s", "#1f77b4"),
+                          ("EnvPool", "peer_steps_per_s", "#ff7f0e")]
+                for name, key, colour in series:
+                    if key in row:
+                        labels.append(f"{env_id}\n{name}")
+                        values.append(row[key])
+                        colours.append(colour)
             _bars(ax, labels, values, colours)
-            ax.set_title("Simulation: stock vs accelerated highway-env")
-            ax.set_ylabel("env steps/s (POMDP env alone)")
+            ax.set_yscale("log")
+            ax.set_title("Simulation: stock, numpy, compiled; EnvPool as the peer")
+            ax.set_ylabel("env steps/s (log scale)")
         elif name == "update":
             labels, values, colours = [], [], []
             for method, row in data.items():

@@ -321,15 +321,14 @@ class Core {
                              double perception_distance, bool absolute, bool clip_values,
                              const std::vector<int>& features, const std::vector<double>& ranges) {
     if (ego < 0 || ego >= n_) throw py::index_error("observer vehicle not on the road");
-    snapshot();
     const State& e = state_[ego];
     std::vector<int> found;
     std::vector<double> ahead(n_);
-    const double* lane_s = &s_[e.lane * n_];
+    const double start = start_x_[e.lane];
     for (int k = 0; k < n_; ++k) {
       const State& v = state_[k];
       double dx = v.x - e.x, dy = v.y - e.y;
-      ahead[k] = lane_s[k] - lane_s[ego];  // ego.lane_distance_to(v)
+      ahead[k] = (v.x - start) - (e.x - start);  // ego.lane_distance_to(v)
       if (k == ego || !(std::sqrt(dot2(dx, dy, dx, dy)) < perception_distance)) continue;
       if (!see_behind && !(-2 * params_[ego].length < ahead[k])) continue;
       found.push_back(k);
