@@ -46,7 +46,7 @@ $(STAMP): pyproject.toml
 # The import contracts of pyproject.toml (the layers of common/), then every test.
 test: install
 	$(VENV)/bin/lint-imports --no-cache --no-logo
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 # The tests not marked slow (no real cluster, no long training).
 test-fast: install

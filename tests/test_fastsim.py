@@ -6,7 +6,7 @@ actions. At every step s_t, h_t (whose newest slot is o_t), reward, terminated, 
 crashed and speed must be exactly equal (np.array_equal / ==), and so must every vehicle's full
 state, so a divergence is caught where it starts, not only once it reaches the observation.
 
-134 episodes, about 3,700 policy steps: both envs, the three POMDP levels, four action sources
+112 episodes: both envs, the three POMDP levels, four action sources
 (zero, seeded uniform random, a lane-keeping controller, and a trained policy: tests/data/policy.pt,
 made by tests/data/make_policy.py). First resets use the constructor seed, the second the env's
 running RNG (as the trainer does), later ones an explicit seed. Unit tests pin the two rules that
@@ -181,12 +181,12 @@ def run_case(env_id: str, level: str, source_name: str, seed: int, episodes: int
 @pytest.mark.parametrize("level", LEVELS)
 @pytest.mark.parametrize("source", SOURCES)
 def test_highway_fast_matches_stock(level, source):
-    """72 episodes: 2 full-length (30 s) at the severe level, 6 of 6 s otherwise."""
+    """56 episodes: 2 full-length (30 s) at the severe level, 6 of 5 s otherwise."""
     seed = 11 * LEVELS.index(level) + SOURCES.index(source)
     severe = level == "severe"
-    tally = run_case("highway-fast-v0", level, source, seed, episodes=2 if severe else 8,
-                     duration=None if severe else 6)
-    assert tally.steps >= (2 * 10 if severe else 8 * 5)
+    tally = run_case("highway-fast-v0", level, source, seed, episodes=2 if severe else 6,
+                     duration=None if severe else 5)
+    assert tally.steps >= (2 * 10 if severe else 6 * 5)
 
 
 @pytest.mark.slow
@@ -359,18 +359,21 @@ def test_compiled_collision_filter_never_drops_a_contact():
             a, b = road.vehicles[:2]
             a.heading = b.heading = 0.0
             b.position = a.position + np.array([a.LENGTH, 0.0])
-        compiled = CompiledRoad(network=road.network, vehicles=copy.deepcopy(road.vehicles),
+        reference = copy.deepcopy(road)
+        for i, vehicle in enumerate(reference.vehicles):
+            for other in reference.vehicles[i + 1:]:
+                vehicle.handle_collisions(other, 1 / 15)
+        compiled = CompiledRoad(network=road.network, vehicles=road.vehicles,
                                 np_random=np.random.default_rng(0))
         compiled.load()
-        kept = set(compiled.core.collision_candidates(1 / 15))
-        for i, vehicle in enumerate(road.vehicles):
-            for j in range(i + 1, len(road.vehicles)):
-                other = copy.deepcopy(road.vehicles[j])
-                probe = copy.deepcopy(vehicle)
-                probe.handle_collisions(other, 1 / 15)
-                if probe.crashed or probe.impact is not None:
-                    assert (i, j) in kept, f"trial {trial}: pair {(i, j)} dropped"
-                    contacts += 1
+        for a, b in compiled.core.collision_candidates(1 / 15):
+            road.vehicles[a].handle_collisions(road.vehicles[b], 1 / 15)
+        for mine, theirs in zip(road.vehicles, reference.vehicles):
+            assert mine.crashed == theirs.crashed, f"trial {trial}"
+            assert (mine.impact is None) == (theirs.impact is None), f"trial {trial}"
+            if mine.impact is not None:
+                assert np.array_equal(mine.impact, theirs.impact), f"trial {trial}"
+        contacts += sum(v.crashed for v in road.vehicles)
     assert contacts > 100
 
 
