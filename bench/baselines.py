@@ -20,10 +20,10 @@ class FixedPolicy:
     def __init__(self, kind: str, seed: int):
         self.kind, self.rng = kind, np.random.default_rng(seed)
 
-    def act(self, history, state=None, deterministic=False):
+    def act_batch(self, histories, deterministic=False):
         if self.kind == "zero":
-            return np.zeros(2, dtype=np.float32)
-        return self.rng.uniform(-1, 1, 2).astype(np.float32)
+            return np.zeros((len(histories), 2), dtype=np.float32)
+        return self.rng.uniform(-1, 1, (len(histories), 2)).astype(np.float32)
 
 
 def main() -> None:
@@ -36,9 +36,10 @@ def main() -> None:
     cfg = preset("bagsac", level=args.level, env_id=args.env, seed=args.seed).validate()
     cfg.train.eval_episodes = args.episodes
     for kind in ("zero", "random"):
-        env = builder.make_eval_env(cfg)
-        result = evaluate(FixedPolicy(kind, args.seed), env, cfg, builder.eval_base_seed(cfg))
-        env.close()
+        envs = builder.make_eval_envs(cfg)
+        result = evaluate(FixedPolicy(kind, args.seed), envs, cfg, builder.eval_base_seed(cfg))
+        for env in envs:
+            env.close()
         print(f"{kind:6s} {args.env} {args.level}: mean return {result.mean_return:.1f} "
               f"(std {result.std_return:.1f}, collisions {result.collision_rate:.0%}, "
               f"{args.episodes} episodes)", flush=True)

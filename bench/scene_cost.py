@@ -26,7 +26,7 @@ def main(env_id: str = "highway-fast-v0", evals: int = 16) -> None:
     torch.set_num_threads(1)  # as the eval actor (train.torch_threads)
     cfg = preset("bagsac", level="moderate", env_id=env_id, total_steps=50_000).validate()
     tel = Telemetry(Path(tempfile.mkdtemp()), "actor-eval", "scene-cost")
-    policy, env, scene = ActingPolicy.fresh(cfg), builder.make_eval_env(cfg), scene_logger(cfg, tel)
+    policy, envs, scene = ActingPolicy.fresh(cfg), builder.make_eval_envs(cfg), scene_logger(cfg, tel)
     inside = [0.0]
 
     def timed(fn):
@@ -38,7 +38,7 @@ def main(env_id: str = "highway-fast-v0", evals: int = 16) -> None:
     scene.frame, scene.end = timed(scene.frame), timed(scene.end)
     process0, thread0 = time.process_time(), time.thread_time()
     for r in range(evals):
-        evaluate(policy, env, cfg, builder.eval_base_seed(cfg), scene, r)
+        evaluate(policy, envs, cfg, builder.eval_base_seed(cfg), scene, r)
     tel.close()
     on = time.process_time() - process0
     others = on - (time.thread_time() - thread0)

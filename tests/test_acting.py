@@ -18,10 +18,16 @@ class RecordingPolicy(ActingPolicy):
     def __init__(self, policy: ActingPolicy):
         super().__init__({"control": policy.control, "guiding": policy.guiding})
         self.calls: list[tuple[bool, bool]] = []
+        self.batches: list[int] = []
 
     def act(self, history, state=None, deterministic=False):
         self.calls.append((state is not None, deterministic))
         return super().act(history, state, deterministic)
+
+    def act_batch(self, histories, deterministic=False):
+        self.calls += [(False, deterministic)] * len(histories)
+        self.batches.append(len(histories))
+        return super().act_batch(histories, deterministic)
 
 
 class RecordingEnv(PomdpEnv):
@@ -81,11 +87,19 @@ def test_act_picks_pi_g_on_the_state_and_pi_c_on_the_history():
 def test_evaluation_runs_the_deterministic_control_actor_on_o_t_only():
     cfg = config("bagsac")
     policy = RecordingPolicy(make_initial_policy(cfg))
-    env = RecordingEnv(cfg.env, cfg.pomdp, 0)
-    first = evaluate(policy, env, cfg, base_seed=500)
+    envs = [RecordingEnv(cfg.env, cfg.pomdp, 0) for _ in range(cfg.train.eval_episodes)]
+    first = evaluate(policy, envs, cfg, base_seed=500)
     assert policy.calls and set(policy.calls) == {(False, True)}  # no state, deterministic
-    assert env.reset_seeds == [500, 501]  # one scenario per episode, the same every time
+    assert [env.reset_seeds for env in envs] == [[500], [501]]  # one scenario per episode
+    assert policy.batches[0] == 2  # both episodes in one forward while both run
     assert len(first.returns) == 2 and first.returns[0] != first.returns[1]
-    again = evaluate(policy, env, cfg, base_seed=500)
-    env.close()
-    assert again == first
+    again = evaluate(policy, envs, cfg, base_seed=500)
+    one_env = RecordingEnv(cfg.env, cfg.pomdp, 0)
+    one_at_a_time = evaluate(policy, [one_env], cfg, base_seed=500)
+    for env in (*envs, one_env):
+        env.close()
+    assert again == first  # the same scenarios every time
+    # one env plays the episodes in turn, on the same seeds; a one-row forward rounds
+    # differently from a batched one, so the scores agree closely, not bit for bit
+    assert one_env.reset_seeds == [500, 501] and policy.batches[-1] == 1
+    assert np.allclose(one_at_a_time.returns, first.returns, rtol=1e-3)

@@ -13,7 +13,9 @@ def test_actor_env_seeds_stay_off_the_eval_scenarios_and_apart():
     assert len(actor_seeds) == 6 and not actor_seeds & eval_seeds
     serial = builder.make_actor_env(cfg).seed
     assert serial == cfg.train.seed and serial not in eval_seeds | actor_seeds  # the serial env
-    assert builder.make_eval_env(cfg).seed == builder.eval_base_seed(cfg)
+    eval_envs = builder.make_eval_envs(cfg)
+    assert [env.seed for env in eval_envs] == [builder.eval_base_seed(cfg) + j
+                                               for j in range(cfg.train.eval_episodes)]
 
 
 def test_an_actor_process_starts_from_the_learners_initial_actors():

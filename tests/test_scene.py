@@ -28,8 +28,8 @@ def test_the_first_eval_episode_is_logged_frame_by_frame(tmp_path):
     cfg.train.eval_episodes = 2
     cfg.pomdp.occlusion_prob = 0.5
     tel = Telemetry(tmp_path / "run", "actor-eval", "scene-test")
-    env = builder.make_eval_env(cfg)
-    result = evaluate(ActingPolicy.fresh(cfg), env, cfg, builder.eval_base_seed(cfg),
+    envs = builder.make_eval_envs(cfg)
+    result = evaluate(ActingPolicy.fresh(cfg), envs, cfg, builder.eval_base_seed(cfg),
                       scene_logger(cfg, tel), label=1500)
     tel.scalars(1500, eval_entities(result))
     tel.close()
@@ -57,7 +57,7 @@ def test_the_first_eval_episode_is_logged_frame_by_frame(tmp_path):
 
 def test_to_metres_undoes_the_normalisation(tmp_path):
     cfg = small_config("bagsac", tmp_path)
-    env = builder.make_eval_env(cfg)
+    env = builder.make_eval_envs(cfg)[0]
     state, _ = env.reset(seed=3)
     rows = to_metres(env, state.reshape(cfg.env.observed_vehicles, -1))
     ego = env.env.unwrapped.vehicle

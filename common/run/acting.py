@@ -7,7 +7,7 @@ on odd steps; vanilla SAC has only the control actor and its transitions carry n
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, Sequence
 
 import numpy as np
 import torch
@@ -64,6 +64,12 @@ class ActingPolicy:
         inp = torch.from_numpy(x).unsqueeze(0)
         action = actor.deterministic(inp) if deterministic else actor(inp)[0]
         return action[0].numpy()
+
+    @torch.no_grad()
+    def act_batch(self, histories: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """pi_c(.|h) for a batch of histories (n, history width) in one forward: (n, A)."""
+        inp = torch.from_numpy(histories)
+        return (self.control.deterministic(inp) if deterministic else self.control(inp)[0]).numpy()
 
 
 @dataclass
@@ -188,33 +194,44 @@ class EvalResult:
     returns: list[float]
 
 
-def evaluate(policy: ActingPolicy, env: PomdpEnv, cfg: RunConfig, base_seed: int,
+def evaluate(policy: ActingPolicy, envs: Sequence[PomdpEnv], cfg: RunConfig, base_seed: int,
              scene: EpisodeRecorder | None = None, label: int = 0) -> EvalResult:
-    """Run `train.eval_episodes` episodes of the deterministic control actor on o_t only.
+    """Run `train.eval_episodes` episodes of the deterministic control actor on o_t only, up to
+    `len(envs)` at once: every step is one batched policy forward for all running episodes.
 
     Episode i is seeded `base_seed + i` (traffic, occlusion and noise), so every checkpoint of a
-    run is scored on the same scenarios. With `scene`, the first episode is logged as a driving
-    scene of the evaluation at env step `label`.
+    run is scored on the same scenarios. A batched forward rounds differently from a one-row
+    one, so the scores depend (in float32's last bits) on `len(envs)`, and are deterministic for
+    it. With `scene`, the first episode is logged as a driving scene of the evaluation at env
+    step `label`.
     """
-    tracker = episode_tracker(env, cfg)
-    episodes: list[EpisodeStats] = []
-    for i in range(cfg.train.eval_episodes):
-        _, history = env.reset(seed=base_seed + i)
-        logging = scene is not None and i == 0
+    count = cfg.train.eval_episodes
+    finished: dict[int, EpisodeStats] = {}
+    for first in range(0, count, len(envs)):
+        running: dict[int, tuple[PomdpEnv, EpisodeTracker]] = {}
+        histories: dict[int, np.ndarray] = {}
+        for env, i in zip(envs, range(first, min(count, first + len(envs)))):
+            _, histories[i] = env.reset(seed=base_seed + i)
+            running[i] = (env, episode_tracker(env, cfg))
+        logging = scene is not None and first == 0
         if logging:
-            scene.begin(env, label)
-        while True:
-            action = policy.act(history, deterministic=True)
-            out = env.step(action)
-            if logging:
-                scene.frame(env, action, out)
-            tracker.add(action, out.reward, out.speed)
-            history = out.history
-            if out.terminated or out.truncated:
-                episodes.append(tracker.finish(out.crashed))
-                break
-        if logging:
-            scene.end()
+            scene.begin(running[0][0], label)
+        while running:
+            order = list(running)
+            actions = policy.act_batch(np.stack([histories[i] for i in order]), deterministic=True)
+            for i, action in zip(order, actions):
+                env, tracker = running[i]
+                out = env.step(action)
+                if logging and i == 0:
+                    scene.frame(env, action, out)
+                tracker.add(action, out.reward, out.speed)
+                histories[i] = out.history
+                if out.terminated or out.truncated:
+                    finished[i] = tracker.finish(out.crashed)
+                    del running[i]
+                    if logging and i == 0:
+                        scene.end()
+    episodes = [finished[i] for i in range(count)]
     returns = [e.episode_return for e in episodes]
     return EvalResult(
         mean_return=float(np.mean(returns)), std_return=float(np.std(returns)),

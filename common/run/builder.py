@@ -103,9 +103,11 @@ def eval_base_seed(cfg: RunConfig) -> int:
     return cfg.train.seed + EVAL_OFFSET
 
 
-def make_eval_env(cfg: RunConfig) -> PomdpEnv:
-    """The evaluation env (every episode is reseeded from `eval_base_seed`)."""
-    return PomdpEnv(cfg.env, cfg.pomdp, eval_base_seed(cfg))
+def make_eval_envs(cfg: RunConfig) -> list[PomdpEnv]:
+    """One evaluation env per evaluation episode (at least one), which `evaluate` steps
+    together; every episode is reseeded from `eval_base_seed`."""
+    return [PomdpEnv(cfg.env, cfg.pomdp, eval_base_seed(cfg) + j)
+            for j in range(max(cfg.train.eval_episodes, 1))]
 
 
 def learner_fingerprint(learner: GSACLearner) -> str:

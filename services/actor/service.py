@@ -92,7 +92,7 @@ class ActorService:
             evals = cfg.train.total_steps // cfg.train.eval_every + 1
             self.snapshots = ctx.node.inbox(ctx.keys.eval_snapshots, ctx.schemas.weights,
                                             max(cfg.cluster.inbox_capacity, evals))
-            self.eval_env = builder.make_eval_env(cfg)
+            self.eval_envs = builder.make_eval_envs(cfg)
             self.scene = scene_logger(cfg, ctx.telemetry)
             self.eval_tx = ctx.node.publisher(ctx.keys.eval, lossless=True)
         ctx.ready()
@@ -216,7 +216,7 @@ class ActorService:
             label, version = snapshot[0].scalars["env_step"], snapshot[0].scalars["policy_version"]
             load_policy_weights(self.policy, snapshot[0].arrays, version)
             started = time.monotonic()
-            result = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg),
+            result = evaluate(self.policy, self.eval_envs, cfg, builder.eval_base_seed(cfg),
                               self.scene, label=label)
             ctx.publish(self.eval_tx, ctx.schemas.eval,
                         *eval_message(snapshot[0].scalars, result, time.monotonic() - started))
@@ -224,4 +224,5 @@ class ActorService:
             ctx.say(f"eval at env step {label}: return {result.mean_return:.1f}, "
                     f"collisions {result.collision_rate:.0%} (policy v{version})")
             self.evals_done += 1
-        self.eval_env.close()
+        for env in self.eval_envs:
+            env.close()

@@ -54,7 +54,7 @@ class SerialTrainer:
         self.initial_weights = builder.learner_fingerprint(self.learner)
         self.policy = ActingPolicy(self.learner.policy_modules())
         self.loop = EnvLoop(builder.make_actor_env(cfg), self.policy, cfg)
-        self.eval_env = builder.make_eval_env(cfg)
+        self.eval_envs = builder.make_eval_envs(cfg)
         self.replay = builder.make_replay(cfg)
         self.ensemble = builder.make_ensemble(cfg)
         self.schedule = builder.make_schedule(cfg)
@@ -124,7 +124,7 @@ class SerialTrainer:
                                        "episodes/crashed": float(finished.crashed)})
         if tr.eval_episodes and (t + 1) % tr.eval_every == 0:
             eval_start = time.monotonic()
-            self.last_eval = evaluate(self.policy, self.eval_env, cfg, builder.eval_base_seed(cfg),
+            self.last_eval = evaluate(self.policy, self.eval_envs, cfg, builder.eval_base_seed(cfg),
                                       self.scene, label=t + 1)
             self.eval_seconds += time.monotonic() - eval_start
             self.metrics.write("eval", t + 1, policy_version=self.learner.updates,
@@ -212,6 +212,7 @@ class SerialTrainer:
             self.metrics.close()
             self.telemetry.close()
             self.loop.env.close()
-            self.eval_env.close()
+            for env in self.eval_envs:
+                env.close()
         finally:
             self.ownership.close()
