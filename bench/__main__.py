@@ -1,7 +1,8 @@
 """`make bench`: every speed figure of docs/performance.md, side by side in one run on this machine.
 
 1. `sim`: env steps/s of stock highway-env, the numpy and the compiled accelerated simulator,
-   and EnvPool as a peer where `make bench-peer` installed it (bench/sim.py); `eval`: the CPU of
+   and EnvPool as a peer where `make bench-peer` installed it (bench/sim.py); `actor`: an
+   actor's CPU per env step, the env against its own path (bench/actor_path.py); `eval`: the CPU of
    one evaluation, episodes one at a time against batched (bench/evaluation.py);
 2. `update`: the isolated GSAC update rate of every update path, beside its compute bound
    (bench/update.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
@@ -29,7 +30,7 @@ import platform
 import shutil
 import time
 
-from bench import checkpoint, costs, evaluation, replay, sim, throughput, update
+from bench import actor_path, checkpoint, costs, evaluation, replay, sim, throughput, update
 from bench.throughput import OUT, Setting
 from common.config import UPDATE_MODES
 from common.run.procstat import usable_cpus
@@ -53,6 +54,14 @@ def bench_sim(args: argparse.Namespace) -> dict:
         rows[env_id] = r = sim.compare(env_id, args.sim_steps, rounds=2,
                                        stock_steps=args.stock_steps)
         print(f"  sim {sim.describe(r)}", flush=True)
+    return rows
+
+
+def bench_actor(args: argparse.Namespace) -> dict:
+    rows = {}
+    for env_id in ENVS:
+        rows[env_id] = r = actor_path.measure(env_id)
+        print(f"  actor {actor_path.describe(r)}", flush=True)
     return rows
 
 
@@ -150,7 +159,7 @@ def bench_throughput(args: argparse.Namespace) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", default="sim,eval,update,checkpoint,replay,throughput",
+    parser.add_argument("--only", default="sim,actor,eval,update,checkpoint,replay,throughput",
                         help="comma-separated sections to run")
     parser.add_argument("--method", default="bagsac")
     parser.add_argument("--level", default="moderate")
@@ -165,7 +174,7 @@ def main() -> None:
     args = parser.parse_args()
     OUT.mkdir(exist_ok=True)
     shutil.rmtree(OUT / "runs", ignore_errors=True)  # every bench run starts its runs afresh
-    sections = {"sim": bench_sim, "eval": bench_eval, "update": bench_update, "checkpoint": bench_checkpoint,
+    sections = {"sim": bench_sim, "actor": bench_actor, "eval": bench_eval, "update": bench_update, "checkpoint": bench_checkpoint,
                 "replay": bench_replay, "throughput": bench_throughput}
     chosen = [s.strip() for s in args.only.split(",")]
     unknown = set(chosen) - set(sections)
