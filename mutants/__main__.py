@@ -26,7 +26,7 @@ from pathlib import Path
 from mutants.catalogue import MUTANTS, Mutant
 
 ROOT = Path(__file__).resolve().parent.parent
-SKIP = shutil.ignore_patterns(".git", ".venv", "runs", "bench-results", "__pycache__",
+SKIP = shutil.ignore_patterns(".git", ".venv", ".venv-peer", "runs", "bench-results", "__pycache__",
                               ".pytest_cache", "*.egg-info", "mutants")
 PRELOAD = ("numpy", "torch", "gymnasium", "highway_env", "msgpack", "zenoh", "rerun",
            "matplotlib.pyplot", "pytest")
