@@ -103,3 +103,26 @@ def test_evaluation_runs_the_deterministic_control_actor_on_o_t_only():
     # differently from a batched one, so the scores agree closely, not bit for bit
     assert one_env.reset_seeds == [500, 501] and policy.batches[-1] == 1
     assert np.allclose(one_at_a_time.returns, first.returns, rtol=1e-3)
+
+
+def test_a_blackout_evaluation_splits_its_steps_by_spell():
+    cfg = config("bagsac")
+    cfg.pomdp.occlusion_mode, cfg.pomdp.mean_clear_steps, cfg.pomdp.mean_blind_steps = \
+        "blackout", 4.0, 3.0
+    policy = make_initial_policy(cfg)
+    envs = [PomdpEnv(cfg.env, cfg.pomdp, 0) for _ in range(cfg.train.eval_episodes)]
+    result = evaluate(policy, envs, cfg, base_seed=500)
+    spells = result.spells
+    steps = spells["blind_steps"] + spells["clear_steps"]
+    assert steps == round(result.mean_length * cfg.train.eval_episodes)
+    assert spells["blind_steps"] > 0 and spells["clear_steps"] > 0
+    crashes = spells["blind_crashes"] + spells["clear_crashes"]
+    assert crashes == round(result.collision_rate * cfg.train.eval_episodes)
+    total_reward = (spells["blind_reward_per_step"] * spells["blind_steps"]
+                    + spells["clear_reward_per_step"] * spells["clear_steps"])
+    assert total_reward == pytest.approx(sum(result.returns))
+    assert 0 < spells["blind_mean_speed"] < 50 and 0 < spells["clear_mean_speed"] < 50
+    plain = evaluate(policy, envs[:1], config("bagsac"), base_seed=500)
+    for env in envs:
+        env.close()
+    assert plain.spells == {}  # other occlusion modes have no spells

@@ -62,6 +62,12 @@ def test_config_round_trips_through_json():
     (["--set", "cluster.secure=maybe"], "cluster.secure"),
     (["--set", "pomdp.occlusion_mode=markov", "--set", "pomdp.occlusion_prob=0.8",
       "--set", "pomdp.mean_burst_length=2"], "pomdp.mean_burst_length"),
+    (["--set", "pomdp.occlusion_mode=blackout", "--set", "pomdp.blind_occlusion_prob=1.0"],
+     "pomdp.blind_occlusion_prob"),
+    (["--set", "pomdp.occlusion_mode=blackout", "--set", "pomdp.mean_blind_steps=0.5"],
+     "pomdp.mean_blind_steps"),
+    (["--set", "pomdp.occlusion_mode=blackout", "--set", "pomdp.blind_noise_std=-1"],
+     "pomdp.blind_noise_std"),
 ])
 def test_bad_values_name_the_field(argv, field):
     with pytest.raises(ConfigError) as info:

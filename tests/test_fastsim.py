@@ -109,7 +109,7 @@ def vehicle_states(env: PomdpEnv) -> list[tuple]:
 def assert_same_step(a: Step, b: Step, where: str) -> None:
     assert np.array_equal(a.state, b.state), f"s_t differs at {where}"
     assert np.array_equal(a.history, b.history), f"h_t / o_t differs at {where}"
-    outcome = ("reward", "terminated", "truncated", "crashed", "speed")
+    outcome = ("reward", "terminated", "truncated", "crashed", "speed", "blind")
     assert [getattr(a, k) for k in outcome] == [getattr(b, k) for k in outcome], \
         f"step outcome differs at {where}"
 
@@ -430,3 +430,17 @@ def test_a_stale_or_missing_core_falls_back_to_numpy_with_one_line(monkeypatch, 
         assert len(lines) == 1 and "\n" not in lines[0] and "env.compiled=false" in lines[0]
     finally:
         compiled.core_status.cache_clear()
+
+
+@pytest.mark.parametrize("env_id", ENVS)
+def test_blackout_spells_match_stock(env_id):
+    """The blackout mode's spells (above the simulator) give the same steps on every path."""
+    cfg = preset("bagsac", level="mild", env_id=env_id, seed=6).validate()
+    cfg.pomdp.occlusion_mode, cfg.pomdp.mean_clear_steps, cfg.pomdp.mean_blind_steps = \
+        "blackout", 6.0, 3.0
+    cfg.env.highway_config = {"duration": 4}
+    stock, *fast = (PomdpEnv(dataclasses.replace(cfg.env, accelerated=a, compiled=c), cfg.pomdp, 6)
+                    for a, c in SIMULATORS)
+    tally = compare_episode(stock, tuple(fast), make_source("random", 6), None,
+                            f"{env_id} blackout")
+    assert tally.steps > 0

@@ -143,3 +143,63 @@ def test_same_seed_gives_the_same_trajectory_with_occlusion_and_noise():
     a, b, c = rollout(5), rollout(5), rollout(6)
     assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
     assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_blackout_alternates_clear_and_blind_spells_of_the_configured_means(rng):
+    """Episodes start clear; spells alternate with geometric lengths of the configured means;
+    clear spells keep the level's occlusion and noise, blind spells have their own."""
+    cfg = PomdpConfig(level="mild", occlusion_mode="blackout", mean_clear_steps=20.0,
+                      mean_blind_steps=6.0, blind_occlusion_prob=0.9, blind_noise_std=0.1)
+    model = ObservationModel(cfg, ROWS, rng)
+    blind, occluded, residuals = [], {True: [], False: []}, {True: [], False: []}
+    for episode in range(400):
+        model.reset()
+        first = True
+        for _ in range(100):
+            state = full_state(rng)
+            obs = model.observe(state)
+            if first:
+                assert not model.blind, "an episode starts in a clear spell"
+                first = False
+            blind.append(model.blind)
+            hidden = np.all(obs == 0.0, axis=1)
+            occluded[model.blind].append(hidden[1:])
+            visible = ~hidden
+            residuals[model.blind].append((obs[visible, 1:] - state[visible, 1:]).ravel())
+        blind.append(None)  # an episode boundary ends every spell
+    flags = np.array([b is True for b in blind])
+    clear = np.array([b is False for b in blind])
+    blind_lengths, clear_lengths = burst_lengths(flags), burst_lengths(clear)
+    # spells cut by the episode's end are shorter: the means sit a little under the configured
+    assert np.mean(blind_lengths) == pytest.approx(6.0, rel=0.1)
+    assert np.mean(clear_lengths) == pytest.approx(20.0 * (1 - 0.2), rel=0.15)
+    assert np.mean(occluded[True]) == pytest.approx(0.9, abs=0.01)
+    assert np.mean(occluded[False]) == pytest.approx(POMDP_LEVELS["mild"][1], abs=0.01)
+    assert np.concatenate(residuals[True]).std() == pytest.approx(0.1, rel=0.05)
+    assert np.concatenate(residuals[False]).std() == pytest.approx(POMDP_LEVELS["mild"][0],
+                                                                   rel=0.03)
+
+
+def test_blackout_spells_are_seeded_and_reported_per_step():
+    cfg = PomdpConfig(level="mild", occlusion_mode="blackout", mean_clear_steps=5.0,
+                      mean_blind_steps=3.0)
+    env_cfg = EnvConfig(highway_config={"duration": 8})
+    runs = []
+    for _ in range(2):
+        env = PomdpEnv(env_cfg, cfg, seed=3)
+        env.reset(seed=11)
+        runs.append([env.step(np.zeros(2, np.float32)).blind for _ in range(30)])
+        env.close()
+    assert runs[0] == runs[1] and any(runs[0]) and not all(runs[0])
+    iid = PomdpEnv(env_cfg, PomdpConfig(level="mild"), seed=3)
+    iid.reset(seed=11)
+    assert not any(iid.step(np.zeros(2, np.float32)).blind for _ in range(10))
+    iid.close()
+
+
+def test_blind_spells_noise_widens_the_receivers_bound():
+    from common.env.limits import NOISE_SIGMAS, observation_bound
+    mild = PomdpConfig(level="mild")
+    blackout = PomdpConfig(level="mild", occlusion_mode="blackout", blind_noise_std=0.1)
+    assert observation_bound(EnvConfig(), mild) == 1 + NOISE_SIGMAS * 0.02
+    assert observation_bound(EnvConfig(), blackout) == 1 + NOISE_SIGMAS * 0.1

@@ -77,7 +77,8 @@ def test_every_schema_round_trips(schemas):
                            "policy_version": 0}, {}),
         (schemas.eval, {"sender": "a", "env_step": 3, "mean_return": 1.0, "std_return": 0.0,
                         "collision_rate": 0.0, "mean_speed": 1.0, "mean_length": 2.0,
-                        "mean_abs_jerk": 0.5, "policy_version": 1, "seconds": 2.5},
+                        "mean_abs_jerk": 0.5, "policy_version": 1, "seconds": 2.5,
+                        "spells": {"blind_steps": 12, "blind_reward_per_step": 0.25}},
          {"returns": np.ones(5)}),
         (schemas.control, {"sender": "c", "command": "stop", "reason": "test"}, {}),
     ]
@@ -169,3 +170,21 @@ def test_drop_log_counts_per_key_and_prints_once(capsys):
     assert log.counts == {"transitions/actor-9": 3, "lambda": 1} and log.total == 4
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 2 and "transitions/actor-9" in lines[0] and "bad shape" in lines[0]
+
+
+def test_map_fields_hold_names_to_finite_numbers_of_their_kind():
+    """The progress message's `inserted` maps names to integers, the eval's `spells` to finite
+    numbers: anything else in either is refused with a line naming the field."""
+    schemas = run_schemas(preset("bagsac").validate(), with_weights=False)
+    base = {"sender": "a", "env_step": 3, "mean_return": 1.0, "std_return": 0.0,
+            "collision_rate": 0.0, "mean_speed": 1.0, "mean_length": 2.0, "mean_abs_jerk": 0.5,
+            "policy_version": 1, "seconds": 2.5}
+    for bad in ({"blind_steps": "12"}, {"blind_steps": float("nan")}, {"x": True}, [1]):
+        payload = wire.encode(schemas.eval, {**base, "spells": bad}, {"returns": np.ones(2)})
+        with pytest.raises(wire.WireError, match="field 'spells'"):
+            wire.decode(payload, schemas.eval)
+    progress = {"sender": "l", "env_step": 1, "updates": 0, "policy_version": 0, "lambda": 0.5,
+                "updates_per_s": 0.0, "env_steps_per_s": 1.0, "done": False,
+                "inserted": {"actor-0": 1.5}, "starved_s": 0.5, "held_s": 0.0}
+    with pytest.raises(wire.WireError, match="field 'inserted'.*integers"):
+        wire.decode(wire.encode(schemas.progress, progress, {}), schemas.progress)

@@ -33,6 +33,13 @@ class WireError(ValueError):
 
 
 @dataclass(frozen=True)
+class MapOf:
+    """A scalar field holding a map of names to values of `kind` (finite numbers)."""
+
+    kind: type | tuple[type, ...]
+
+
+@dataclass(frozen=True)
 class ArraySpec:
     dtype: str  # numpy dtype string, little-endian, e.g. "<f4"
     shape: tuple[int | str, ...]
@@ -133,16 +140,20 @@ def decode(payload: bytes, schema: Schema, max_bytes: int = MAX_PAYLOAD_BYTES) -
         if name not in raw:
             raise WireError(f"missing field {name!r}")
         value = raw[name]
+        if isinstance(kind, MapOf):
+            if not isinstance(value, dict) or not all(
+                    isinstance(k, str) and isinstance(v, kind.kind) and not isinstance(v, bool)
+                    and math.isfinite(v) for k, v in value.items()):
+                raise WireError(f"field {name!r}: expected a map of names to "
+                                f"{'integers' if kind.kind is int else 'finite numbers'}")
+            scalars[name] = value
+            continue
         if isinstance(value, bool) and kind in (int, float, (int, float)):
             raise WireError(f"field {name!r}: expected a number, got a bool")
         if not isinstance(value, kind):
             raise WireError(f"field {name!r}: wrong type {type(value).__name__}")
         if isinstance(value, float) and not math.isfinite(value):
             raise WireError(f"field {name!r}: non-finite value")
-        if isinstance(value, dict) and not all(
-                isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool)
-                for k, v in value.items()):
-            raise WireError(f"field {name!r}: expected a map of names to integers")
         low, high = schema.ranges.get(name, (-math.inf, math.inf))
         if isinstance(value, (int, float)) and not low <= value <= high:
             raise WireError(f"field {name!r}: {value!r} outside [{low:.4g}, {high:.4g}]")
@@ -195,15 +206,16 @@ class Schemas:
         self.progress = Schema("bagsac.progress", 1, {
             "sender": str, "env_step": int, "updates": int, "policy_version": int, "lambda": NUMBER,
             "updates_per_s": NUMBER, "env_steps_per_s": NUMBER, "done": bool,
-            "inserted": dict,  # inserted: transitions taken into replay, per actor id
+            "inserted": MapOf(int),  # inserted: transitions taken into replay, per actor id
             "starved_s": NUMBER,  # seconds the learner waited for data or lambda_t in training
             "held_s": NUMBER},  # and those it was held at an evaluation or checkpoint step
             ranges={"env_step": step, "updates": count, "policy_version": count, "lambda": lam,
                     "starved_s": count, "held_s": count})
-        self.eval = Schema("bagsac.eval", 1, {
+        self.eval = Schema("bagsac.eval", 2, {
             "sender": str, "env_step": int, "mean_return": NUMBER, "std_return": NUMBER,
             "collision_rate": NUMBER, "mean_speed": NUMBER, "mean_length": NUMBER,
-            "mean_abs_jerk": NUMBER, "policy_version": int, "seconds": NUMBER},
+            "mean_abs_jerk": NUMBER, "policy_version": int, "seconds": NUMBER,
+            "spells": MapOf(NUMBER)},  # inside and outside blind spells (blackout), else empty
             {"returns": ArraySpec("<f8", (BATCH,))},
             {"env_step": step, "collision_rate": (0.0, 1.0), "policy_version": count,
              "seconds": count})

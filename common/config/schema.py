@@ -15,7 +15,7 @@ POMDP_LEVELS: dict[str, tuple[float, float]] = {
     "severe": (0.10, 0.50),
 }
 ENV_IDS = ("highway-v0", "highway-fast-v0")
-OCCLUSION_MODES = ("iid", "markov")
+OCCLUSION_MODES = ("iid", "markov", "blackout")
 UPDATE_MODES = ("autograd", "manual", "compiled")
 PLACEMENTS = ("adaptive", "shared", "learner-alone")  # cluster.placement
 ENSEMBLE_TARGETS = ("obs", "state")
@@ -52,6 +52,11 @@ class PomdpConfig:
     occlusion_prob: float | None = None
     occlusion_mode: str = "iid"
     mean_burst_length: float = 3.0
+    # blackout mode (common.env.spells): clear spells at the level, blind spells as below
+    blind_occlusion_prob: float = 0.9
+    blind_noise_std: float = 0.10  # the severe level's sigma
+    mean_clear_steps: float = 40.0
+    mean_blind_steps: float = 10.0
     history_length: int = 3
 
     @property
@@ -61,6 +66,12 @@ class PomdpConfig:
     @property
     def p_occlude(self) -> float:
         return POMDP_LEVELS[self.level][1] if self.occlusion_prob is None else self.occlusion_prob
+
+    @property
+    def max_sigma(self) -> float:
+        """The largest noise sigma of any observation: blind spells' too in blackout mode."""
+        return max(self.sigma, self.blind_noise_std) if self.occlusion_mode == "blackout" \
+            else self.sigma
 
 
 @dataclass

@@ -43,6 +43,13 @@ def validate_pomdp(cfg: RunConfig) -> None:
                  "pomdp.mean_burst_length",
                  f"must be >= p/(1-p) = {pomdp.p_occlude / (1 - pomdp.p_occlude):.3g} "
                  "for the chain to reach the occlusion rate")
+    if pomdp.occlusion_mode == "blackout":
+        _require(0.0 <= pomdp.blind_occlusion_prob < 1.0, "pomdp.blind_occlusion_prob",
+                 "must be in [0, 1)")
+        _require(math.isfinite(pomdp.blind_noise_std) and pomdp.blind_noise_std >= 0,
+                 "pomdp.blind_noise_std", "must be >= 0")
+        for name in ("mean_clear_steps", "mean_blind_steps"):
+            _require(getattr(pomdp, name) >= 1.0, f"pomdp.{name}", "must be >= 1 step")
     _require(pomdp.history_length >= 1, "pomdp.history_length", "must be >= 1")
 
 

@@ -22,7 +22,7 @@ def state_bound(env: EnvConfig) -> float:
 
 def observation_bound(env: EnvConfig, pomdp: PomdpConfig) -> float:
     """|feature| of a noisy observation (or history) row."""
-    return state_bound(env) + NOISE_SIGMAS * pomdp.sigma
+    return state_bound(env) + NOISE_SIGMAS * pomdp.max_sigma
 
 
 def reward_range(env: EnvConfig) -> tuple[float, float]:

@@ -17,6 +17,7 @@ import numpy as np
 from common.env import fastsim
 from common.config import EnvConfig, PomdpConfig
 from common.env.spec import KINEMATIC_FEATURES, check_installed
+from common.env.spells import SpellSchedule
 
 
 def make_highway(env_cfg: EnvConfig) -> gym.Env:
@@ -43,7 +44,8 @@ def make_highway(env_cfg: EnvConfig) -> gym.Env:
 
 
 class Occluder:
-    """Per-row visibility masks: i.i.d. Bernoulli, or a two-state Markov chain per row.
+    """Per-row visibility masks: i.i.d. Bernoulli (modes iid and blackout), or a two-state
+    Markov chain per row.
 
     The chain leaves the occluded state with probability 1/L (mean burst length L) and enters
     it with probability p / (L (1 - p)), so its stationary occlusion rate is p.
@@ -61,11 +63,12 @@ class Occluder:
         self.occluded = self.rng.random(self.num_rows) < self.p
         self.occluded[0] = False
 
-    def sample(self) -> np.ndarray:
-        """Occlusion flags for this step (row 0, the ego, is always visible)."""
+    def sample(self, p: float | None = None) -> np.ndarray:
+        """Occlusion flags for this step (row 0, the ego, is always visible); `p`: this step's
+        i.i.d. occlusion probability instead of the configured one."""
         draw = self.rng.random(self.num_rows)
-        if self.mode == "iid":
-            self.occluded = draw < self.p
+        if self.mode != "markov":
+            self.occluded = draw < (self.p if p is None else p)
         else:
             self.occluded = np.where(self.occluded, draw >= self.p_leave, draw < self.p_enter)
         self.occluded[0] = False
@@ -77,21 +80,37 @@ class ObservationModel:
 
     def __init__(self, pomdp: PomdpConfig, num_rows: int, rng: np.random.Generator):
         self.sigma = pomdp.sigma
-        self.rng = rng
+        self.blind_sigma, self.blind_p = pomdp.blind_noise_std, pomdp.blind_occlusion_prob
         self.occluder = Occluder(num_rows, pomdp.p_occlude, pomdp.occlusion_mode,
                                  pomdp.mean_burst_length, rng)
+        self.spells = SpellSchedule(pomdp, rng) if pomdp.occlusion_mode == "blackout" else None
+        self.blind = False  # whether the latest observation fell in a blind spell
+        self.reseed(rng)
+
+    def reseed(self, rng: np.random.Generator) -> None:
+        """Draw occlusion, noise and spells from `rng` from now on."""
+        self.rng = self.occluder.rng = rng
+        if self.spells is not None:
+            self.spells.rng = rng
 
     def reset(self) -> None:
+        if self.spells is not None:
+            self.spells.reset()
         self.occluder.reset()
 
     def observe(self, state: np.ndarray) -> np.ndarray:
         """o_t for a (rows, features) state; returns a new float32 array of the same shape."""
         obs = state.astype(np.float32, copy=True)
-        occluded = self.occluder.sample()
+        sigma, p = self.sigma, None
+        if self.spells is not None:
+            self.blind = self.spells.advance()
+            if self.blind:
+                sigma, p = self.blind_sigma, self.blind_p
+        occluded = self.occluder.sample(p)
         obs[occluded] = 0.0
-        if self.sigma > 0:
+        if sigma > 0:
             noisy = (~occluded) & (obs[:, 0] > 0.5)
-            noise = self.rng.normal(0.0, self.sigma, size=(int(noisy.sum()), obs.shape[1] - 1))
+            noise = self.rng.normal(0.0, sigma, size=(int(noisy.sum()), obs.shape[1] - 1))
             obs[noisy, 1:] += noise.astype(np.float32)
         return obs
 
@@ -124,6 +143,7 @@ class Step:
     truncated: bool  # time limit: bootstrap
     crashed: bool
     speed: float
+    blind: bool = False  # o_{t+1} fell in a blind spell (occlusion mode blackout)
 
 
 class PomdpEnv:
@@ -141,8 +161,7 @@ class PomdpEnv:
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Start an episode; returns (s_0, h_0). The first reset uses the constructor's seed."""
         if seed is not None:
-            self.obs_model.rng = np.random.default_rng([seed, 1])
-            self.obs_model.occluder.rng = self.obs_model.rng
+            self.obs_model.reseed(np.random.default_rng([seed, 1]))
         elif self._needs_seed:
             seed = self.seed
         self._needs_seed = False
@@ -155,7 +174,8 @@ class PomdpEnv:
         state, reward, terminated, truncated, info = self.env.step(action)
         s, h = self._split(state)
         return Step(s, h, float(reward), bool(terminated), bool(truncated),
-                    bool(info.get("crashed", False)), float(info.get("speed", 0.0)))
+                    bool(info.get("crashed", False)), float(info.get("speed", 0.0)),
+                    self.obs_model.blind)
 
     def rng_state(self) -> dict:
         """The generators of traffic (highway-env's) and of occlusion and noise."""

@@ -6,7 +6,7 @@ on odd steps; vanilla SAC has only the control actor and its transitions carry n
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, Sequence
 
 import numpy as np
@@ -182,8 +182,38 @@ class EnvLoop:
 
 
 @dataclass
+class SpellTally:
+    """Evaluation steps split by spell (occlusion mode blackout): steps, rewards, speeds, and
+    the crashes that happened in each kind of spell."""
+
+    steps: dict[str, int] = field(default_factory=lambda: {"blind": 0, "clear": 0})
+    reward: dict[str, float] = field(default_factory=lambda: {"blind": 0.0, "clear": 0.0})
+    speed: dict[str, float] = field(default_factory=lambda: {"blind": 0.0, "clear": 0.0})
+    crashes: dict[str, int] = field(default_factory=lambda: {"blind": 0, "clear": 0})
+
+    def add(self, out: Step) -> None:
+        kind = "blind" if out.blind else "clear"
+        self.steps[kind] += 1
+        self.reward[kind] += out.reward
+        self.speed[kind] += out.speed
+        self.crashes[kind] += int(out.crashed)
+
+    def summary(self) -> dict[str, float]:
+        """Per spell: steps, reward per step, mean speed, crashes."""
+        out: dict[str, float] = {}
+        for kind, steps in self.steps.items():
+            out[f"{kind}_steps"] = steps
+            out[f"{kind}_reward_per_step"] = self.reward[kind] / steps if steps else 0.0
+            out[f"{kind}_mean_speed"] = self.speed[kind] / steps if steps else 0.0
+            out[f"{kind}_crashes"] = self.crashes[kind]
+        return out
+
+
+@dataclass
 class EvalResult:
-    """The deterministic control actor over a set of evaluation episodes."""
+    """The deterministic control actor over a set of evaluation episodes. `spells`: the same
+    episodes inside and outside blind spells (SpellTally.summary), in occlusion mode
+    blackout; empty otherwise."""
 
     mean_return: float
     std_return: float
@@ -192,6 +222,7 @@ class EvalResult:
     mean_length: float
     mean_abs_jerk: float
     returns: list[float]
+    spells: dict[str, float] = field(default_factory=dict)
 
 
 def evaluate(policy: ActingPolicy, envs: Sequence[PomdpEnv], cfg: RunConfig, base_seed: int,
@@ -207,6 +238,7 @@ def evaluate(policy: ActingPolicy, envs: Sequence[PomdpEnv], cfg: RunConfig, bas
     """
     count = cfg.train.eval_episodes
     finished: dict[int, EpisodeStats] = {}
+    spells = SpellTally()
     for first in range(0, count, len(envs)):
         running: dict[int, tuple[PomdpEnv, EpisodeTracker]] = {}
         histories: dict[int, np.ndarray] = {}
@@ -225,6 +257,7 @@ def evaluate(policy: ActingPolicy, envs: Sequence[PomdpEnv], cfg: RunConfig, bas
                 if logging and i == 0:
                     scene.frame(env, action, out)
                 tracker.add(action, out.reward, out.speed)
+                spells.add(out)
                 histories[i] = out.history
                 if out.terminated or out.truncated:
                     finished[i] = tracker.finish(out.crashed)
@@ -239,4 +272,5 @@ def evaluate(policy: ActingPolicy, envs: Sequence[PomdpEnv], cfg: RunConfig, bas
         mean_speed=float(np.mean([e.mean_speed for e in episodes])),
         mean_length=float(np.mean([e.length for e in episodes])),
         mean_abs_jerk=float(np.mean([e.mean_abs_jerk for e in episodes])),
-        returns=returns)
+        returns=returns,
+        spells=spells.summary() if cfg.pomdp.occlusion_mode == "blackout" else {})

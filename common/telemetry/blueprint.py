@@ -139,6 +139,15 @@ def _series(name: str, contents: list[str], total: int, legend: str | None = "Ri
             end=rrb.TimeRangeBoundary.absolute(seq=total))])
 
 
+def blind_spells(pomdp) -> str:
+    """The blackout mode's blind spells, for the run's description (empty otherwise)."""
+    if pomdp.occlusion_mode != "blackout":
+        return ""
+    return (f"; blind spells of mean {pomdp.mean_blind_steps:g} steps every "
+            f"{pomdp.mean_clear_steps:g} clear ones on mean: occlusion p "
+            f"{pomdp.blind_occlusion_prob:g}, noise sigma {pomdp.blind_noise_std:g}")
+
+
 def about_text(cfg: RunConfig) -> str:
     """Markdown for the text panel: what lambda_t and u_t are, and this run's config."""
     g, tr = cfg.guidance, cfg.train
@@ -149,7 +158,7 @@ def about_text(cfg: RunConfig) -> str:
     return f"""# Run {cfg.run_id}
 
 **method** {cfg.method} · **POMDP level** {cfg.pomdp.level} (noise sigma {cfg.pomdp.sigma:g},
-occlusion p {cfg.pomdp.p_occlude:g}, {cfg.pomdp.occlusion_mode}) · **env** {cfg.env.env_id}
+occlusion p {cfg.pomdp.p_occlude:g}, {cfg.pomdp.occlusion_mode}{blind_spells(cfg.pomdp)}) · **env** {cfg.env.env_id}
 · **seed** {tr.seed} · **steps** {tr.total_steps}
 
 **K** = {cfg.pomdp.history_length} observations in h_t · **N**: {ensemble} ·

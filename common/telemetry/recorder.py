@@ -50,7 +50,8 @@ def eval_entities(result) -> dict[str, float]:
     return {"returns/eval": result.mean_return, "returns/eval_min": min(result.returns),
             "returns/eval_max": max(result.returns),
             "eval/collision_rate": result.collision_rate,
-            "eval/mean_speed": result.mean_speed, "eval/mean_abs_jerk": result.mean_abs_jerk}
+            "eval/mean_speed": result.mean_speed, "eval/mean_abs_jerk": result.mean_abs_jerk,
+            **{f"eval/spells/{k}": float(v) for k, v in result.spells.items()}}
 
 
 def guidance_entities(lam: float, u: float | None, calibration: Mapping[str, float]

@@ -121,7 +121,8 @@ class SceneLogger:
             f"**eval at env step {self.label}**, frame {len(b['text'])}\n\n"
             f"action: acceleration {action[0]:+.2f}, steering {action[1]:+.2f}\n\n"
             f"reward {out.reward:.3f} · speed {out.speed:.1f} m/s · {hidden} of the "
-            f"observed neighbours occluded" + (" · **CRASHED**" if out.crashed else ""))
+            f"observed neighbours occluded" + (" · **BLIND SPELL**" if out.blind else "")
+            + (" · **CRASHED**" if out.crashed else ""))
         b["reward"].append(out.reward)
         b["accel"].append(float(action[0]))
         b["steer"].append(float(action[1]))
