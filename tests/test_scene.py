@@ -65,3 +65,18 @@ def test_to_metres_undoes_the_normalisation(tmp_path):
     others = [v for v in env.env.unwrapped.road.vehicles if v is not ego]
     nearest = min(others, key=lambda v: abs(v.position[0] - ego.position[0]))
     assert np.allclose(rows[1, 1:3] + rows[0, 1:3], nearest.position, atol=1e-2)
+
+
+def test_the_scene_marks_the_frames_of_blind_spells(tmp_path):
+    cfg = small_config("bagsac", tmp_path)
+    cfg.train.eval_episodes = 1
+    cfg.pomdp.occlusion_mode, cfg.pomdp.mean_clear_steps, cfg.pomdp.mean_blind_steps = \
+        "blackout", 3.0, 3.0
+    tel = Telemetry(tmp_path / "run", "actor-eval", "scene-blind")
+    evaluate(ActingPolicy.fresh(cfg), builder.make_eval_envs(cfg), cfg,
+             builder.eval_base_seed(cfg), scene_logger(cfg, tel), label=300)
+    tel.close()
+    texts = [r["TextDocument:text"][0] for f, r in rows_by_entity(tel.path)["/scene/info"]
+             if f is not None]
+    marked = ["BLIND SPELL" in t for t in texts]
+    assert any(marked) and not all(marked)
