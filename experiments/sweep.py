@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from common.run import rundir
-from common.config import MISSING, UPDATE_MODES, config_differences, lookup
+from common.config import UPDATE_MODES, config_differences
 from experiments.grids import GRIDS, RunSpec, grid
 
 CLUSTER_BASE_PORT = 7800
@@ -37,10 +37,8 @@ def same_config(spec: RunSpec, runs_dir: Path) -> bool:
         saved = json.loads((runs_dir / spec.run_id / "config.json").read_text())
     except (OSError, ValueError):
         return False
-    expected = spec.config(str(runs_dir)).to_dict()
-    # A field that only one side has (the config gained or lost it since) is no difference.
-    return not [d for d in config_differences(expected, saved)
-                if MISSING not in (lookup(saved, d, MISSING), lookup(expected, d, MISSING))]
+    return not config_differences(spec.config(str(runs_dir)).to_dict(), saved,
+                                  across_versions=True)
 
 
 def is_complete(spec: RunSpec, runs_dir: Path, results: Path | None = None) -> bool:

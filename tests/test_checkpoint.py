@@ -131,3 +131,20 @@ def test_a_second_writer_of_a_run_is_refused_until_the_first_ends(tmp_path):
         rundir.hold_writer_lock(tmp_path, "learner").close()  # a killed holder holds nothing
     finally:
         holder.kill()
+
+
+def test_a_run_saved_by_older_code_resumes_but_a_changed_value_is_refused(tmp_path):
+    """A field the saved config lacks (added to the code since, its default the old behaviour)
+    does not block a resume; a field whose value differs does, named."""
+    cfg = small_config("bagsac", tmp_path)
+    run_dir = tmp_path / cfg.run_id
+    run_dir.mkdir(parents=True)
+    saved = cfg.to_dict()
+    del saved["pomdp"]["mean_blind_steps"], saved["pomdp"]["blind_noise_std"]
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match="no checkpoint"):  # past the config check
+        rundir.prepare(run_dir, cfg, resume=True, process="serial")
+    saved["sac"]["gamma"] = 0.5
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match="^sac.gamma: differs"):
+        rundir.prepare(run_dir, cfg, resume=True, process="serial")

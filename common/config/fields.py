@@ -123,7 +123,6 @@ def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-MISSING = object()  # what `lookup(..., MISSING)` returns for an absent field
 _REQUIRED = object()
 
 
@@ -139,8 +138,13 @@ def lookup(values: dict[str, Any], dotted: str, default: Any = _REQUIRED) -> Any
     return node
 
 
-def config_differences(mine: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
-    """Fields (dotted) where two configs of one run disagree, ignoring process-local ones."""
+def config_differences(mine: dict[str, Any], theirs: dict[str, Any],
+                       across_versions: bool = False) -> list[str]:
+    """Fields (dotted) where two configs of one run disagree, ignoring process-local ones.
+
+    `across_versions`: the configs may come from different versions of the code (a saved run
+    against this code), so a field that only one side has (added or removed since, its default
+    being the old behaviour) is no difference."""
     a, b = _flatten(mine), _flatten(theirs)
-    return sorted(k for k in set(a) | set(b)
-                  if k not in PROCESS_LOCAL_FIELDS and a.get(k) != b.get(k))
+    keys = set(a) & set(b) if across_versions else set(a) | set(b)
+    return sorted(k for k in keys if k not in PROCESS_LOCAL_FIELDS and a.get(k) != b.get(k))

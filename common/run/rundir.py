@@ -104,7 +104,7 @@ def prepare(run_dir: Path, cfg: RunConfig, resume: bool, process: str) -> None:
             saved = json.loads((run_dir / CONFIG).read_text())
         except (OSError, ValueError):
             raise ConfigError(f"run_id: no run {cfg.run_id!r} to resume in {run_dir}") from None
-        differing = config_differences(cfg.to_dict(), saved)
+        differing = config_differences(cfg.to_dict(), saved, across_versions=True)
         if differing:
             raise ConfigError(f"{differing[0]}: differs from the config of the run to resume "
                               f"({len(differing)} field(s) differ)")
