@@ -5,7 +5,7 @@ import sys
 import pytest
 
 from common.run.cli import add_config_arguments, config_from_args
-from common.config import PRESETS, ConfigError, RunConfig, from_dict, preset, set_field
+from common.config import POMDP_LEVELS, PRESETS, ConfigError, RunConfig, from_dict, preset, set_field
 
 import argparse
 
@@ -62,6 +62,7 @@ def test_config_round_trips_through_json():
     (["--set", "cluster.secure=maybe"], "cluster.secure"),
     (["--set", "pomdp.occlusion_mode=markov", "--set", "pomdp.occlusion_prob=0.8",
       "--set", "pomdp.mean_burst_length=2"], "pomdp.mean_burst_length"),
+    (["--level", "blackout", "--set", "pomdp.occlusion_mode=iid"], "pomdp.occlusion_mode"),
     (["--set", "pomdp.occlusion_mode=blackout", "--set", "pomdp.blind_occlusion_prob=1.0"],
      "pomdp.blind_occlusion_prob"),
     (["--set", "pomdp.occlusion_mode=blackout", "--set", "pomdp.mean_blind_steps=0.5"],
@@ -118,3 +119,10 @@ def test_accelerated_mode_is_refused_on_another_highway_env(monkeypatch):
     cfg = parse(["--set", "env.accelerated=false"])
     assert cfg.env.accelerated is False
     make_highway(cfg.env).close()  # stock highway-env still runs
+
+
+def test_the_blackout_level_is_mild_clear_spells_with_blind_ones():
+    cfg = parse(["--level", "blackout", "--method", "linear"])
+    assert cfg.pomdp.occlusion_mode == "blackout" and cfg.run_id.startswith("linear-blackout-")
+    assert (cfg.pomdp.sigma, cfg.pomdp.p_occlude) == POMDP_LEVELS["mild"]
+    assert cfg.pomdp.max_sigma == cfg.pomdp.blind_noise_std == 0.10

@@ -59,12 +59,19 @@ def preset(method: str, level: str = "mild", env_id: str = "highway-fast-v0", se
     if method not in PRESETS:
         raise ConfigError(f"method: unknown method {method!r}; choose one of {', '.join(PRESETS)}")
     cfg = RunConfig(method=method)
-    cfg.pomdp.level = level
+    apply_level(cfg, level)
     cfg.env.env_id = env_id
     cfg.train.seed = seed
     cfg.train.total_steps = total_steps
     PRESETS[method](cfg)
     return cfg
+
+
+def apply_level(cfg: RunConfig, level: str) -> None:
+    """Set the POMDP level; level blackout also picks its occlusion mode."""
+    cfg.pomdp.level = level
+    if level == "blackout":
+        cfg.pomdp.occlusion_mode = "blackout"
 
 
 def env_short(env_id: str) -> str:

@@ -13,6 +13,8 @@ POMDP_LEVELS: dict[str, tuple[float, float]] = {
     "mild": (0.02, 0.10),
     "moderate": (0.05, 0.25),
     "severe": (0.10, 0.50),
+    # occlusion mode blackout, whose clear spells are mild's and blind spells their own
+    "blackout": (0.02, 0.10),
 }
 ENV_IDS = ("highway-v0", "highway-fast-v0")
 OCCLUSION_MODES = ("iid", "markov", "blackout")

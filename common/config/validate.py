@@ -43,6 +43,9 @@ def validate_pomdp(cfg: RunConfig) -> None:
                  "pomdp.mean_burst_length",
                  f"must be >= p/(1-p) = {pomdp.p_occlude / (1 - pomdp.p_occlude):.3g} "
                  "for the chain to reach the occlusion rate")
+    if pomdp.level == "blackout":
+        _require(pomdp.occlusion_mode == "blackout", "pomdp.occlusion_mode",
+                 f"must be blackout at level blackout, got {pomdp.occlusion_mode!r}")
     if pomdp.occlusion_mode == "blackout":
         _require(0.0 <= pomdp.blind_occlusion_prob < 1.0, "pomdp.blind_occlusion_prob",
                  "must be in [0, 1)")

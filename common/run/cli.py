@@ -13,8 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from common.config import POMDP_LEVELS, PRESETS, ConfigError, RunConfig, env_short, preset, \
-    set_field, update_from_dict
+from common.config import POMDP_LEVELS, PRESETS, ConfigError, RunConfig, apply_level, \
+    env_short, preset, set_field, update_from_dict
 from common.run.checks import check_run
 
 
@@ -45,7 +45,9 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                               f"({cfg.method})")
     else:
         cfg = preset(args.method or "bagsac")
-    for flag, dotted in (("level", "pomdp.level"), ("env_id", "env.env_id"),
+    if args.level is not None:
+        apply_level(cfg, args.level)
+    for flag, dotted in (("env_id", "env.env_id"),
                          ("seed", "train.seed"), ("steps", "train.total_steps"),
                          ("run_id", "run_id"), ("runs_dir", "runs_dir")):
         value = getattr(args, flag)
