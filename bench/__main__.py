@@ -57,20 +57,21 @@ def bench_sim(args: argparse.Namespace) -> dict:
     return rows
 
 
-def bench_actor(args: argparse.Namespace) -> dict:
+def per_env(label: str, module) -> dict:
+    """`module.measure(env_id)` on every env, each row printed by `module.describe`."""
     rows = {}
     for env_id in ENVS:
-        rows[env_id] = r = actor_path.measure(env_id)
-        print(f"  actor {actor_path.describe(r)}", flush=True)
+        rows[env_id] = r = module.measure(env_id)
+        print(f"  {label} {module.describe(r)}", flush=True)
     return rows
+
+
+def bench_actor(args: argparse.Namespace) -> dict:
+    return per_env("actor", actor_path)
 
 
 def bench_eval(args: argparse.Namespace) -> dict:
-    rows = {}
-    for env_id in ENVS:
-        rows[env_id] = r = evaluation.measure(env_id)
-        print(f"  eval {evaluation.describe(r)}", flush=True)
-    return rows
+    return per_env("eval", evaluation)
 
 
 def bench_update(args: argparse.Namespace) -> dict:

@@ -1,8 +1,8 @@
 """`python -m bench.evaluation`: the CPU time of one evaluation (train.eval_episodes episodes
 of the deterministic control actor, the eval actor's job at every eval step), with the episodes
 played one at a time on one env against all of them together on one env each, one batched
-policy forward per step. Alternating rounds, best of each; the actor is the tests' trained
-policy (tests/data/policy.pt), so episodes last as a learnt policy's do.
+policy forward per step. Alternating rounds, best of each; the actor is an untrained one of
+the preset's shapes.
 """
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
 import torch
 
@@ -18,21 +17,12 @@ from common.config import preset
 from common.run import builder
 from common.run.acting import ActingPolicy, evaluate
 
-POLICY = Path(__file__).resolve().parent.parent / "tests" / "data" / "policy.pt"
-
-
-def trained_policy(cfg) -> ActingPolicy:
-    policy = ActingPolicy.fresh(cfg)
-    saved = torch.load(POLICY, weights_only=True)
-    if saved["hidden"] == cfg.sac.hidden_size and saved["layers"] == cfg.sac.num_layers:
-        policy.control.load_state_dict(saved["state_dict"])
-    return policy
-
 
 def measure(env_id: str = "highway-v0", rounds: int = 3) -> dict:
     torch.set_num_threads(1)  # as the eval actor (train.torch_threads)
     cfg = preset("bagsac", level="severe", env_id=env_id).validate()
-    policy, envs = trained_policy(cfg), builder.make_eval_envs(cfg)
+    torch.manual_seed(0)
+    policy, envs = ActingPolicy.fresh(cfg), builder.make_eval_envs(cfg)
     best = {"one_at_a_time": float("inf"), "batched": float("inf")}
     steps = 0
     for _ in range(rounds):

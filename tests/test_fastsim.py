@@ -237,6 +237,21 @@ def scene(rng: np.random.Generator, vehicles: int, spread: float) -> FastRoad:
     return road
 
 
+def contact_scene(rng: np.random.Generator, trial: int) -> tuple[FastRoad, FastRoad]:
+    """A crowded scene (every third one with two rectangles exactly touching bumper to
+    bumper) and a copy resolved by upstream's all-pairs collision loop."""
+    road = scene(rng, vehicles=8, spread=30.0)
+    if trial % 3 == 0:
+        a, b = road.vehicles[:2]
+        a.heading = b.heading = 0.0
+        b.position = a.position + np.array([a.LENGTH, 0.0])
+    reference = copy.deepcopy(road)
+    for i, vehicle in enumerate(reference.vehicles):
+        for other in reference.vehicles[i + 1:]:
+            vehicle.handle_collisions(other, 1 / 15)
+    return road, reference
+
+
 def test_neighbour_search_keeps_upstream_tie_rules():
     """Equal longitudinal coordinates and on-lane boundaries: Road.neighbour_vehicles' scan
     order decides, and the snapshot tables must agree with it on every (vehicle, lane)."""
@@ -257,15 +272,7 @@ def test_collision_filter_never_drops_a_contact():
     rng = np.random.default_rng(0)
     contacts = 0
     for trial in range(300):
-        road = scene(rng, vehicles=8, spread=30.0)
-        if trial % 3 == 0:  # bumper to bumper: rectangles exactly touching
-            a, b = road.vehicles[:2]
-            a.heading = b.heading = 0.0
-            b.position = a.position + np.array([a.LENGTH, 0.0])
-        reference = copy.deepcopy(road)
-        for i, vehicle in enumerate(reference.vehicles):
-            for other in reference.vehicles[i + 1:]:
-                vehicle.handle_collisions(other, 1 / 15)
+        road, reference = contact_scene(rng, trial)
         collisions.handle_collisions(road.snapshot(), 1 / 15)
         for mine, theirs in zip(road.vehicles, reference.vehicles):
             assert mine.crashed == theirs.crashed
@@ -354,15 +361,7 @@ def test_compiled_collision_filter_never_drops_a_contact():
     rng = np.random.default_rng(0)
     contacts = 0
     for trial in range(300):
-        road = scene(rng, vehicles=8, spread=30.0)
-        if trial % 3 == 0:
-            a, b = road.vehicles[:2]
-            a.heading = b.heading = 0.0
-            b.position = a.position + np.array([a.LENGTH, 0.0])
-        reference = copy.deepcopy(road)
-        for i, vehicle in enumerate(reference.vehicles):
-            for other in reference.vehicles[i + 1:]:
-                vehicle.handle_collisions(other, 1 / 15)
+        road, reference = contact_scene(rng, trial)
         compiled = CompiledRoad(network=road.network, vehicles=road.vehicles,
                                 np_random=np.random.default_rng(0))
         compiled.load()

@@ -149,6 +149,7 @@ class CompiledKinematicObservation(FastKinematicObservation):
         if self.space().dtype != np.float32:
             raise ValueError("the compiled observation is float32, as highway-env's Kinematics")
         self._features = [FEATURES.index(f) for f in self.features]
+        self._ranges: list[float] | None = None  # (low, high) per feature, NaN: not normalised
 
     def observe(self) -> np.ndarray:
         """KinematicObservation.observe, the same float32 array."""
@@ -156,6 +157,14 @@ class CompiledKinematicObservation(FastKinematicObservation):
         if not road:
             return np.zeros(self.space().shape)
         road.sync()
+        if self._ranges is None:
+            self._ranges = self.ranges()
+        return road.core.observe(road.vehicles.index(self.observer_vehicle), self.vehicles_count,
+                                 self.see_behind, self.env.PERCEPTION_DISTANCE, self.absolute,
+                                 bool(self.normalize and self.clip), self._features, self._ranges)
+
+    def ranges(self) -> list[float]:
+        """normalize_obs's (low, high) of each feature, set once as upstream sets them."""
         ranges = [np.nan] * (2 * len(FEATURES))
         if self.normalize:
             if not self.features_range:
@@ -164,9 +173,7 @@ class CompiledKinematicObservation(FastKinematicObservation):
                 if feature in FEATURES[1:]:
                     k = FEATURES.index(feature)
                     ranges[2 * k], ranges[2 * k + 1] = float(low), float(high)
-        return road.core.observe(road.vehicles.index(self.observer_vehicle), self.vehicles_count,
-                                 self.see_behind, self.env.PERCEPTION_DISTANCE, self.absolute,
-                                 bool(self.normalize and self.clip), self._features, ranges)
+        return ranges
 
 
 class CompiledEnvMixin:

@@ -424,12 +424,7 @@ class Core {
     on_lane_.resize(L * n);
     front_.assign(L * n, -1);
     rear_.assign(L * n, -1);
-    dir_x_.resize(n);
-    dir_y_.resize(n);
-    for (int i = 0; i < n; ++i) {
-      dir_x_[i] = std::cos(state_[i].heading);
-      dir_y_[i] = std::sin(state_[i].heading);
-    }
+    directions();
     for (int k = 0; k < L; ++k) {
       for (int i = 0; i < n; ++i) {
         const double s = state_[i].x - start_x_[k], lat = state_[i].y - start_y_[k];
@@ -449,6 +444,15 @@ class Core {
         front_[k * n + i] = front;
         rear_[k * n + i] = rear;
       }
+    }
+  }
+
+  void directions() {  // RoadObject.direction of every vehicle: (cos, sin) of its heading
+    dir_x_.resize(n_);
+    dir_y_.resize(n_);
+    for (int i = 0; i < n_; ++i) {
+      dir_x_[i] = std::cos(state_[i].heading);
+      dir_y_[i] = std::sin(state_[i].heading);
     }
   }
 
@@ -612,12 +616,7 @@ class Core {
   // may touch (those go to upstream's handle_collisions, in (i, j > i) order).
   bool collide(double dt) {
     contacts_.clear();
-    dir_x_.resize(n_);
-    dir_y_.resize(n_);
-    for (int i = 0; i < n_; ++i) {
-      dir_x_[i] = std::cos(state_[i].heading);
-      dir_y_[i] = std::sin(state_[i].heading);
-    }
+    directions();
     for (int i = 0; i < n_; ++i) {
       for (int j = i + 1; j < n_; ++j) {
         const Params &a = params_[i], &b = params_[j];
