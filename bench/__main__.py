@@ -83,6 +83,10 @@ def bench_update(args: argparse.Namespace) -> dict:
         print(f"  update {method:7s} {paths}; compute bound {1e3 / r['compute_bound_ms']:6.1f}/s "
               f"({r['sgemm_gflop_per_s']:.0f} GFLOP/s sgemm), compiled at "
               f"{r['paths']['compiled']['compute_bound_fraction']:.0%} of it", flush=True)
+    rows["per_row"] = r = update.measure_per_row(batch=256)
+    print(f"  per-row guidance: scoring a minibatch {r['row_lambdas_ms']:.2f} ms, compiled update "
+          f"{r['update_per_row_ms']:.2f} ms with a lambda per row against {r['update_single_ms']:.2f}"
+          f" ms with one: +{r['added_fraction']:.0%} per update", flush=True)
     return rows
 
 

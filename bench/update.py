@@ -37,6 +37,9 @@ from common.config import RunConfig, preset
 from common.algo.gsac import GSACLearner, to_tensors
 from common.algo.transitions import replay_columns
 from common.algo.manual_gsac import ManualGradientGSACLearner
+from common.algo.ensemble import disagreement
+from common.algo.guidance import PerRowLambda
+from common.run.builder import ensemble_modules
 
 OUT = Path("bench-results")
 LAMBDA = 0.1
@@ -163,6 +166,45 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
         "sgemm_gflop_per_s": peak / 1e9,
         "compute_bound_ms": bound_s * 1e3,
     }
+
+
+def measure_per_row(batch: int = 256, repeats: int = 15) -> dict[str, Any]:
+    """What per-row guidance adds to a compiled update, one torch thread: scoring the minibatch
+    with the N forward models and Eq. 5 per row (`row_lambdas_ms`), and the update with a
+    lambda per row against one with a single lambda_t, interleaved; CPU-time medians."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        configs = [preset(method) for method in ("bagsac", "bagsac-row")]
+        for c in configs:
+            c.sac.batch_size = batch
+            c.validate()
+        single, per_row = (ManualGradientGSACLearner(c, compiled=True) for c in configs)
+        cfg = configs[1]
+        data = fixed_batch(cfg, batch)
+        sample = {k: v.numpy() for k, v in data.items()}
+        scorer = ensemble_modules(cfg)["ensemble"]
+        u = disagreement(scorer, sample)
+        calibration = {"u_lo": float(np.percentile(u, 10)), "u_hi": float(np.percentile(u, 90))}
+        schedule = PerRowLambda(cfg.guidance)
+        rows = torch.from_numpy(schedule.row_lambdas(u, calibration))
+        steps = {
+            "row_lambdas": lambda: schedule.row_lambdas(disagreement(scorer, sample), calibration),
+            "update_single": lambda: single.update(data, LAMBDA),
+            "update_per_row": lambda: per_row.update(data, rows),
+        }
+        for step in steps.values():  # the compiled paths compile here
+            for _ in range(WARMUP_UPDATES):
+                step()
+        rounds: dict[str, list[float]] = {name: [] for name in steps}
+        for _ in range(repeats):
+            for name, step in steps.items():
+                rounds[name].append(time_block(step, UPDATES_PER_BLOCK)[1])
+    finally:
+        torch.set_num_threads(threads)
+    ms = {f"{name}_ms": 1e3 * statistics.median(v) for name, v in rounds.items()}
+    added = ms["row_lambdas_ms"] + ms["update_per_row_ms"] - ms["update_single_ms"]
+    return {"batch": batch, "repeats": repeats, **ms, "added_fraction": added / ms["update_single_ms"]}
 
 
 def print_table(results: list[dict[str, Any]]) -> None:

@@ -13,7 +13,7 @@ from typing import Any, Callable
 
 import torch
 
-from common.run import checkpoint
+from common.run import builder, checkpoint
 from common.security import logins
 from common.run import rundir
 from common.algo.guidance import schedule_class
@@ -55,9 +55,12 @@ def value_bounds(cfg: RunConfig) -> ValueBounds:
 
 def run_schemas(cfg: RunConfig, with_weights: bool = True) -> wire.Schemas:
     """Every schema of a run (`with_weights` false: no weight shapes, for a process that never
-    reads weights and so need not build the networks)."""
+    reads weights and so need not build the networks). The ensemble's weights have shapes only
+    under per-row guidance, the one schedule whose learner reads them."""
     shapes = codec.array_shapes(ActingPolicy.fresh(cfg).modules()) if with_weights else {}
-    return wire.Schemas(cfg, shapes, value_bounds(cfg))
+    ensemble_shapes = (codec.array_shapes(builder.ensemble_modules(cfg))
+                       if with_weights and schedule_class(cfg.guidance).per_row else {})
+    return wire.Schemas(cfg, shapes, value_bounds(cfg), ensemble_shapes)
 
 
 def load_policy_weights(policy: ActingPolicy, arrays: dict[str, Any], version: int) -> None:

@@ -59,7 +59,7 @@ def wait_for(predicate, timeout, what):
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     runs = tmp_path_factory.mktemp("runs")
-    argv = [sys.executable, "-m", "services.launcher", "up", "--method", "bagsac",
+    argv = [sys.executable, "-m", "services.launcher", "up", "--method", "bagsac-row",
             "--level", "moderate", "--steps", str(STEPS), "--run-id", RUN, "--runs-dir", str(runs),
             "--port", str(PORT), "--refresh", "1",
             "--set", "guidance.warmup_steps=300", "--set", "train.eval_every=600",
@@ -154,8 +154,9 @@ def test_the_run_completes_and_reports(cluster):
 def test_the_summary_splits_the_learners_cpu_and_its_waits(cluster):
     summary = json.loads((cluster["run_dir"] / "summary.json").read_text())
     cpu = summary["learner_cpu_ms_per_update"]
-    assert set(cpu) == {"update", "replay_sample", "rest"}
+    assert set(cpu) == {"update", "replay_sample", "row_lambdas", "rest"}  # bagsac-row
     assert cpu["update"] > 10 * cpu["replay_sample"] > 0 and cpu["rest"] > 0
+    assert cpu["update"] > cpu["row_lambdas"] > 0
     waits = summary["learner_waits_s"]
     assert set(waits) == {"data", "lambda", "boundary"} and waits["data"] > 0
     assert sum(waits.values()) == pytest.approx(
@@ -185,6 +186,22 @@ def test_lambda_was_published_and_used(cluster):
     assert used <= {round(v, 6) for v in published}  # every lambda used came from the ensemble
     assert min(used) < 0.5  # and it moved off lambda_max after the warmup
     assert any(r.get("u_lo") is not None for r in steps)
+
+
+def test_per_row_lambdas_came_from_the_ensembles_models(cluster):
+    """bagsac-row: lambda_max for every row in the warmup; after it, each minibatch's lambda_i
+    from the ensemble's published models, in [lambda_min, lambda_max] and not lambda_t."""
+    steps = list(read_metrics(cluster["run_dir"] / "metrics.jsonl", "step"))
+    summary = json.loads((cluster["run_dir"] / "summary.json").read_text())
+    lag = summary["ensemble_models_lag"]  # models scored every calibrated minibatch, fresh enough
+    assert lag["mean"] <= lag["max"] <= 256 + 100  # max_lambda_lag + ensemble_weights_every
+    warm = [r for r in steps if r.get("u_lo") is None]
+    calibrated = [r for r in steps if r.get("u_lo") is not None]
+    assert warm and calibrated
+    assert all(r["lambda_rows_mean"] == pytest.approx(0.5) for r in warm)
+    means = [r["lambda_rows_mean"] for r in calibrated]
+    assert all(0.01 <= m <= 0.5 for m in means)
+    assert any(m != pytest.approx(r["lambda"]) for m, r in zip(means, calibrated))
 
 
 def test_actors_adopted_newer_weights(cluster):

@@ -23,6 +23,7 @@ UPDATES = 20
 MODULES = {"bagsac": ("critic", "critic_target", "control", "control_temp", "guiding",
                       "guiding_temp", "distill"),
            "sac": ("critic", "critic_target", "control", "control_temp")}
+MODULES["bagsac-row"] = MODULES["bagsac"]
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")

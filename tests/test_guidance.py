@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from common.config import GuidanceConfig
-from common.algo.guidance import AdaptiveLambda, LinearDecay, ThresholdLambda, make_schedule
+from common.algo.guidance import (AdaptiveLambda, LinearDecay, PerRowLambda, ThresholdLambda,
+                                  make_schedule)
 from common.algo.losses import disagreement
 
 
@@ -79,3 +80,18 @@ def test_make_schedule_by_mode():
     assert make_schedule(GuidanceConfig(mode="none"), 10)(3) == 0.0
     assert make_schedule(GuidanceConfig(mode="adaptive"), 10).needs_disagreement
     assert not make_schedule(GuidanceConfig(mode="linear"), 10).needs_disagreement
+
+
+def test_per_row_gives_each_row_eq5_of_its_own_disagreement():
+    sched = PerRowLambda(GuidanceConfig(mode="per-row", warmup_steps=11))
+    u_rows = np.array([-1.0, 1.0, 3.0, 5.0, 9.0, 20.0])
+    assert sched.row_lambdas(u_rows, {}).tolist() == [0.5] * 6  # warmup: lambda_max, every row
+    for t in range(11):  # u_t = 0..10: u_lo = P10 = 1, u_hi = P90 = 9
+        sched(t, float(t))
+    lam_t = sched(11, 5.0)
+    rows = sched.row_lambdas(u_rows, sched.calibration())
+    # each row's place in [1, 9]: 0 (clipped), 0, 0.25, 0.5, 1, 1 (clipped)
+    assert rows.dtype == np.float32
+    assert rows.tolist() == pytest.approx([0.01, 0.01, 0.1325, 0.255, 0.5, 0.5], rel=1e-6)
+    assert lam_t == pytest.approx(0.255)  # lambda_t still follows the newest transition's u_t
+

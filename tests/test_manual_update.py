@@ -47,7 +47,9 @@ def assert_close_states(a, b, when, atol=2e-6):
 
 
 def run_side_by_side(method, fast, updates, tol_metrics=1e-5, atol=2e-6):
+    """bagsac-row (per-row guidance): each update gets one lambda_i per row, drawn at random."""
     cfg = preset(method).validate()
+    per_row = method == "bagsac-row"
     torch.manual_seed(0)
     ref = GSACLearner(cfg)
     torch.manual_seed(0)
@@ -55,7 +57,8 @@ def run_side_by_side(method, fast, updates, tol_metrics=1e-5, atol=2e-6):
     assert_close_states(learner_state(ref, method), learner_state(other, method), "start", 0.0)
     for k in range(updates):
         batch = fixed_batch(cfg, cfg.sac.batch_size, seed=k)
-        lam = 0.05 * (k % 7)
+        lam = (torch.rand(cfg.sac.batch_size, generator=torch.Generator().manual_seed(k)) * 0.5
+               if per_row else 0.05 * (k % 7))
         torch.manual_seed(100 + k)
         ref_metrics = ref.update(batch, lam)
         torch.manual_seed(100 + k)
@@ -69,7 +72,7 @@ def run_side_by_side(method, fast, updates, tol_metrics=1e-5, atol=2e-6):
     assert other.updates == ref.updates == updates
 
 
-@pytest.mark.parametrize("method", ["bagsac", "sac"])
+@pytest.mark.parametrize("method", ["bagsac", "sac", "bagsac-row"])
 def test_manual_gradients_follow_autograd(method):
     run_side_by_side(method, ManualGradientGSACLearner, UPDATES)
 
@@ -82,7 +85,7 @@ def compiled_as_services_make_it(cfg):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["bagsac", "sac"])
+@pytest.mark.parametrize("method", ["bagsac", "sac", "bagsac-row"])
 def test_compiled_update_follows_autograd(method):
     """Inductor fuses the elementwise tails and the Adam steps, so its rounding differs again.
     Adam divides by sqrt(v): on an element whose gradient is ~1e-10 one way and 0 the other

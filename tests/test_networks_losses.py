@@ -97,6 +97,17 @@ def test_lambda_scales_only_the_distillation_term():
         pytest.approx(base + 2.0 * 0.25)
 
 
+def test_a_lambda_per_row_weights_each_rows_distillation_term():
+    a, d = torch.tensor([[0.5, 0.0], [0.0, 1.0]]), torch.zeros(2, 2)  # ||a - d||^2: 0.25, 1.0
+    q, logp = torch.tensor([2.0, 1.0]), torch.tensor([-1.0, -2.0])
+    base = (0.2 * -1.0 - 2.0 + 0.2 * -2.0 - 1.0) / 2  # -1.8
+    rows = torch.tensor([0.1, 0.5])
+    loss = losses.control_actor_loss(q, logp, 0.2, a, d, lam=rows)
+    assert loss.item() == pytest.approx(base + (0.1 * 0.25 + 0.5 * 1.0) / 2)  # -1.5375
+    # not the mean lambda on the mean penalty: 0.3 x 0.625 = 0.1875, not 0.2625
+    assert losses.control_actor_loss(q, logp, 0.2, a, d, lam=0.3).item() == pytest.approx(base + 0.1875)
+
+
 def test_distillation_and_temperature_losses_leave_their_targets_alone():
     teacher = torch.randn(4, 2, requires_grad=True)
     student = torch.randn(4, 2, requires_grad=True)

@@ -1,8 +1,9 @@
 """Short serial runs (fast): updates_per_step other than 1, the evaluation steps and the
-version each scored, and that the seed changes the run."""
+version each scored, that the seed changes the run, and per-row guidance's lambda_i."""
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from common.telemetry.metrics import read_metrics
@@ -41,3 +42,34 @@ def test_another_seed_gives_another_run(tmp_path):
     u = [[r["u"] for r in read_metrics(Path(s["run_dir"]) / "metrics.jsonl", "step")]
          for s in runs]
     assert u[0] != u[1]  # and what the ensemble saw
+
+
+def test_per_row_guidance_gives_each_sampled_row_eq5_of_its_disagreement_now(tmp_path):
+    """Each update's lambda_i are Eq. 5 of the sampled rows' u(h_i, a_i) under the ensemble as
+    it is at that update, with the schedule's calibration: lambda_max in the warmup."""
+    cfg = small_config("bagsac-row", tmp_path, steps=STEPS, train__eval_every=50,
+                       env__highway_config={"duration": 4}, guidance__warmup_steps=80)
+    trainer = SerialTrainer(cfg, quiet=True)
+    update, seen = trainer.learner.update, []
+
+    def checked_update(batch, lam):
+        rows = {k: v.numpy() for k, v in batch.items()}
+        u = trainer.ensemble.disagreement(rows)
+        calibration = trainer.schedule.calibration()
+        seen.append((lam.numpy().copy(), u, calibration))
+        return update(batch, lam)
+
+    trainer.learner.update = checked_update
+    trainer.run()
+    g = cfg.guidance
+    warm = [lam for lam, _, calib in seen if not calib]
+    calibrated = [(lam, u, calib) for lam, u, calib in seen if calib]
+    assert warm and calibrated
+    assert all(lam.shape == (cfg.sac.batch_size,) and (lam == np.float32(g.lambda_max)).all()
+               for lam in warm)
+    for lam, u, calib in calibrated:
+        place = np.clip((u - calib["u_lo"]) / (calib["u_hi"] - calib["u_lo"]), 0.0, 1.0)
+        np.testing.assert_allclose(lam, g.lambda_min + (g.lambda_max - g.lambda_min) * place,
+                                   rtol=1e-6)
+    assert len({float(v) for v in calibrated[-1][0]}) > 1  # the rows differ
+

@@ -19,6 +19,22 @@ from common.algo.networks import BatchedEnsemble
 from common.algo.replay import ReplayBuffer
 
 
+def forward_models(cfg: RunConfig, seed: int) -> BatchedEnsemble:
+    """The N forward models f_i(h, a) -> target of a run; members differ only by their random
+    init (paper Sec. 3.3.1), drawn from `seed`."""
+    ens, widths = cfg.ensemble, dims(cfg)
+    return BatchedEnsemble(ens.num_members, widths.history + widths.action, widths.state,
+                           ens.hidden_size, ens.num_layers,
+                           generator=torch.Generator().manual_seed(seed))
+
+
+@torch.no_grad()
+def disagreement(model: BatchedEnsemble, transitions: dict[str, np.ndarray]) -> np.ndarray:
+    """u(h_t, a_t) of paper Eq. 4 under `model` for each row of a column batch, shape (B,)."""
+    x = torch.from_numpy(np.concatenate([transitions["history"], transitions["action"]], axis=1))
+    return losses.disagreement(model(x)).numpy()
+
+
 class DisagreementEnsemble:
     """N forward models f_i(h, a) -> target, one batched module, and their replay."""
 
@@ -28,9 +44,7 @@ class DisagreementEnsemble:
         widths = dims(cfg)
         self.state_dim = widths.state
         in_dim = widths.history + widths.action
-        # Members differ only by their random init (paper Sec. 3.3.1), drawn from `seed`.
-        self.model = BatchedEnsemble(ens.num_members, in_dim, self.state_dim, ens.hidden_size,
-                                     ens.num_layers, generator=torch.Generator().manual_seed(seed))
+        self.model = forward_models(cfg, seed)
         self.optimizer = FusedAdam(list(self.model.parameters()), lr=ens.lr)
         self.replay = ReplayBuffer(ens.buffer_size, {"input": (in_dim,), "target": (self.state_dim,)},
                                    seed)
@@ -46,11 +60,9 @@ class DisagreementEnsemble:
     def inputs(transitions: dict[str, np.ndarray]) -> np.ndarray:
         return np.concatenate([transitions["history"], transitions["action"]], axis=1)
 
-    @torch.no_grad()
     def disagreement(self, transitions: dict[str, np.ndarray]) -> np.ndarray:
-        """u(h_t, a_t) for each transition of a column batch, shape (B,)."""
-        x = torch.from_numpy(self.inputs(transitions))
-        return losses.disagreement(self.model(x)).numpy()
+        """u(h_t, a_t) under the current models for each transition of a column batch, (B,)."""
+        return disagreement(self.model, transitions)
 
     def observe(self, transitions: dict[str, np.ndarray]) -> np.ndarray:
         """Score a batch with the current models, then add it to the ensemble's replay."""

@@ -76,7 +76,7 @@ class UpdateMetrics(Mapping[str, float]):
 
 
 class GSACLearner:
-    """Owns the trainable networks and optimisers; `update(batch, lambda_t)` is one step."""
+    """Owns the trainable networks and optimisers; `update(batch, lambda)` is one step."""
 
     def __init__(self, cfg: RunConfig):
         sac = cfg.sac
@@ -122,9 +122,9 @@ class GSACLearner:
             optimizer.load_state_dict(state["optimizers"][name])
         self.updates = state["updates"]
 
-    def update(self, batch: Batch, lam: float) -> UpdateMetrics:
+    def update(self, batch: Batch, lam: float | torch.Tensor) -> UpdateMetrics:
         """One gradient step on every network, in the order of paper Algorithm 1, then the
-        Polyak target update."""
+        Polyak target update; `lam` is lambda_t, or one lambda_i per row (a (B,) tensor)."""
         opt = self.optimizers
         critic_loss, metrics = self._critic_loss(batch)
         opt["critic"].minimise(critic_loss)
@@ -161,7 +161,7 @@ class GSACLearner:
         loss = losses.critic_loss(q1, q2, target)
         return loss, {"critic_loss": loss.detach(), "q_mean": q1.detach().mean()}
 
-    def _actor_loss(self, batch: Batch, lam: float, distilled: torch.Tensor | None
+    def _actor_loss(self, batch: Batch, lam: float | torch.Tensor, distilled: torch.Tensor | None
                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The sum of the actor and temperature losses against the updated critic.
 

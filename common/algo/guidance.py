@@ -1,4 +1,5 @@
-"""lambda_t schedules: none, fixed, linear decay, adaptive (paper Eq. 5) and threshold.
+"""lambda_t schedules: none, fixed, linear decay, adaptive (paper Eq. 5), threshold, and
+per-row (Eq. 5 on each minibatch row's own disagreement).
 
 A schedule is fed the env step t and (for the ensemble-driven ones) the disagreement u_t, and
 returns lambda_t. Adaptive and threshold hold lambda_max through the warmup of W steps while
@@ -26,7 +27,8 @@ class Schedule:
 
     Class attributes: `mode` (its guidance.mode), `needs_disagreement` (u_t drives it: the
     run needs the ensemble), `guides` (false only for no guidance: vanilla SAC), `bounded`
-    (lambda_t stays in [lambda_min, lambda_max]) and `calibrates` (a warmup of W steps).
+    (lambda_t stays in [lambda_min, lambda_max]), `calibrates` (a warmup of W steps) and
+    `per_row` (each minibatch row gets its own lambda_i: `row_lambdas`).
     """
 
     mode: ClassVar[str]
@@ -34,6 +36,7 @@ class Schedule:
     guides: ClassVar[bool] = True
     bounded: ClassVar[bool] = False
     calibrates: ClassVar[bool] = False
+    per_row: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -166,6 +169,15 @@ class WarmupCalibrated(Schedule):
             self.calibrate(np.asarray(self.warmup_values, dtype=np.float64))
 
 
+def eq5(u: np.ndarray | float, u_lo: float, u_hi: float, cfg: GuidanceConfig) -> np.ndarray:
+    """Paper Eq. 5 on each element of `u`: lambda_min + (lambda_max - lambda_min) times u's
+    place in [u_lo, u_hi], clipped to [0, 1]; with u_hi <= u_lo, the place is 1 above u_hi."""
+    u = np.asarray(u, dtype=np.float64)
+    span = u_hi - u_lo
+    scaled = (u - u_lo) / span if span > 0 else (u > u_hi).astype(np.float64)
+    return cfg.lambda_min + (cfg.lambda_max - cfg.lambda_min) * np.clip(scaled, 0.0, 1.0)
+
+
 class AdaptiveLambda(WarmupCalibrated):
     """Paper Eq. 5: lambda_min + (lambda_max - lambda_min) clip((u - u_lo)/(u_hi - u_lo), 0, 1)."""
 
@@ -187,13 +199,33 @@ class AdaptiveLambda(WarmupCalibrated):
         self.calibrated = True
 
     def after_warmup(self, u: float) -> float:
-        span = self.u_hi - self.u_lo
-        scaled = (u - self.u_lo) / span if span > 0 else float(u > self.u_hi)
-        c = self.cfg
-        return c.lambda_min + (c.lambda_max - c.lambda_min) * min(max(scaled, 0.0), 1.0)
+        return float(eq5(u, self.u_lo, self.u_hi, self.cfg))
 
     def calibration(self) -> dict[str, float]:
         return {"u_lo": self.u_lo, "u_hi": self.u_hi} if self.calibrated else {}
+
+
+class PerRowLambda(AdaptiveLambda):
+    """State-adaptive guidance: each minibatch row i gets lambda_i = Eq. 5 of its own
+    disagreement u(h_i, a_i) under the current ensemble, with BA-GSAC's warmup and calibration
+    (u_lo, u_hi from the warmup's u_t); lambda_max for every row until calibrated. lambda_t,
+    Eq. 5 of the newest transition's u_t, is still computed, for the viewer and the logs."""
+
+    mode, per_row = "per-row", True
+
+    @classmethod
+    def describe(cls, g: GuidanceConfig) -> str:
+        return (f"per-row (Eq. 5 per minibatch row): lambda_i = {g.lambda_min} + ({g.lambda_max} - "
+                f"{g.lambda_min}) clip((u(h_i, a_i) - u_lo)/(u_hi - u_lo), 0, 1) under the current "
+                f"ensemble, after a warmup of W = {g.warmup_steps} steps at lambda_max; u_lo, u_hi "
+                f"are the P{g.low_percentile:g} and P{g.high_percentile:g} of the warmup's u_t")
+
+    def row_lambdas(self, u_rows: np.ndarray, calibration: dict[str, float]) -> np.ndarray:
+        """lambda_i of each row (float32) from its disagreement, given the calibration
+        (u_lo, u_hi; empty in the warmup: lambda_max for every row)."""
+        if not calibration:
+            return np.full(len(u_rows), self.cfg.lambda_max, dtype=np.float32)
+        return eq5(u_rows, calibration["u_lo"], calibration["u_hi"], self.cfg).astype(np.float32)
 
 
 class ThresholdLambda(WarmupCalibrated):

@@ -28,17 +28,32 @@ def max_entropy_actor_loss(q: torch.Tensor, logp: torch.Tensor,
     return (alpha * logp - q).mean()
 
 
+def distillation_gaps(control_action: torch.Tensor, distilled_action: torch.Tensor) -> torch.Tensor:
+    """|| pi_c(h_i) - D(h_i) ||^2 of each row, D detached: the term only moves the control actor."""
+    return ((control_action - distilled_action.detach()) ** 2).sum(-1)
+
+
 def distillation_penalty(control_action: torch.Tensor, distilled_action: torch.Tensor) -> torch.Tensor:
-    """E || pi_c(h) - D(h) ||^2 with D detached: the term only moves the control actor."""
-    return ((control_action - distilled_action.detach()) ** 2).sum(-1).mean()
+    """E || pi_c(h) - D(h) ||^2 with D detached."""
+    return distillation_gaps(control_action, distilled_action).mean()
+
+
+def weighted_distillation_penalty(control_action: torch.Tensor, distilled_action: torch.Tensor,
+                                  lam: torch.Tensor | float) -> torch.Tensor:
+    """lambda_t E ||pi_c(h) - D(h)||^2 for one lambda_t; for one lambda_i per row (a (B,)
+    tensor), E[lambda_i ||pi_c(h_i) - D(h_i)||^2]. D detached."""
+    if isinstance(lam, torch.Tensor) and lam.ndim == 1:
+        return (lam * distillation_gaps(control_action, distilled_action)).mean()
+    return lam * distillation_penalty(control_action, distilled_action)
 
 
 def control_actor_loss(q: torch.Tensor, logp: torch.Tensor, alpha: torch.Tensor | float,
                        control_action: torch.Tensor, distilled_action: torch.Tensor,
-                       lam: float) -> torch.Tensor:
-    """-J_c of paper Eq. 3 / Eq. 6: the max-entropy loss plus lambda_t ||pi_c(h) - D(h)||^2."""
+                       lam: torch.Tensor | float) -> torch.Tensor:
+    """-J_c of paper Eq. 3 / Eq. 6: the max-entropy loss plus lambda_t ||pi_c(h) - D(h)||^2
+    (lambda_t one number, or one per row: weighted_distillation_penalty)."""
     return (max_entropy_actor_loss(q, logp, alpha)
-            + lam * distillation_penalty(control_action, distilled_action))
+            + weighted_distillation_penalty(control_action, distilled_action, lam))
 
 
 def distillation_loss(distilled_action: torch.Tensor, guiding_action: torch.Tensor) -> torch.Tensor:

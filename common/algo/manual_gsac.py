@@ -34,6 +34,7 @@ from common.config import ConfigError, RunConfig
 from common.algo.gsac import METRICS, Batch, GSACLearner, UpdateMetrics
 from common.algo.optim import FusedAdam
 from common.algo.transitions import replay_columns
+from common.algo.guidance import schedule_class
 from common.algo.networks import LOG_STD_MAX, LOG_STD_MIN, SquashedGaussianActor, TwinCritic
 
 Layers = list[nn.Linear]
@@ -171,24 +172,25 @@ class ManualGradientGSACLearner(GSACLearner):
         real update then finds them compiled (Inductor's code does not depend on the weights)."""
         if not self.compiled:
             return
-        zeros = {k: torch.zeros(self.cfg.sac.batch_size, *shape)
-                 for k, shape in replay_columns(self.cfg).items()}
+        n = self.cfg.sac.batch_size
+        zeros = {k: torch.zeros(n, *shape) for k, shape in replay_columns(self.cfg).items()}
+        lam = torch.zeros(n) if schedule_class(self.cfg.guidance).per_row else 0.0
         try:
             with torch.random.fork_rng():
-                ManualGradientGSACLearner(self.cfg, compiled=True).update(zeros, 0.0)
+                ManualGradientGSACLearner(self.cfg, compiled=True).update(zeros, lam)
         except Exception as exc:  # Inductor's errors are many kinds; all mean the same here
             why = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise ConfigError(f"sac.update: compiled, but torch.compile fails here ({why}); "
                               "--set sac.update=manual needs no compiler") from exc
 
     @torch.no_grad()
-    def update(self, batch: Batch, lam: float) -> UpdateMetrics:
+    def update(self, batch: Batch, lam: float | torch.Tensor) -> UpdateMetrics:
         """One gradient step on every network, in the order of paper Algorithm 1, then the
-        Polyak target update."""
+        Polyak target update; `lam` is lambda_t, or one lambda_i per row."""
         n, a_dim = batch["reward"].shape[0], self.control.action_dim
         # the autograd update's draws, in its order: the TD target's actor, then the actors'
         noises = [torch.randn(n, a_dim) for _ in range(2 + self.guided)]
-        metrics = self._steps(batch, torch.tensor(lam), noises)
+        metrics = self._steps(batch, torch.as_tensor(lam, dtype=torch.float32), noises)
         self.updates += 1
         return UpdateMetrics({k: metrics[k] for k in METRICS if k in metrics})
 
@@ -262,8 +264,9 @@ class ManualGradientGSACLearner(GSACLearner):
                 distill_forward = (distilled, inputs)
                 c_mean = sample.mean.tanh()
                 gap = losses.distillation_penalty(c_mean, distilled)
-                loss = loss + lam * gap
-                d_mean = (2.0 / n) * lam * (c_mean - distilled) * (1.0 - c_mean ** 2)
+                loss = loss + losses.weighted_distillation_penalty(c_mean, distilled, lam)
+                row_lam = lam.unsqueeze(-1) if lam.ndim == 1 else lam
+                d_mean = (2.0 / n) * row_lam * (c_mean - distilled) * (1.0 - c_mean ** 2)
                 metrics["distill_gap"] = gap
             grads[name] = sample.backward(d_actions[k * n:(k + 1) * n], (alpha / n).expand(n),
                                           d_mean)

@@ -41,6 +41,11 @@ class Keys:
         return f"{self.prefix}/eval_weights"
 
     @property
+    def ensemble_weights(self) -> str:
+        """The ensemble's forward models, for per-row guidance."""
+        return f"{self.prefix}/ensemble_weights"
+
+    @property
     def lam(self) -> str:
         return f"{self.prefix}/lambda"
 

@@ -179,7 +179,7 @@ class Schemas:
     """Every schema of a run, with shapes and value bounds resolved from its config."""
 
     def __init__(self, cfg: RunConfig, weight_shapes: dict[str, tuple[int, ...]],
-                 bounds: ValueBounds):
+                 bounds: ValueBounds, ensemble_shapes: dict[str, tuple[int, ...]] | None = None):
         total = cfg.train.total_steps
         lam, count, step = bounds.lam, COUNT, (0, total)
         widths = dims(cfg)
@@ -198,6 +198,11 @@ class Schemas:
                                                      "env_step": int},
                               {k: ArraySpec("<f4", v) for k, v in weight_shapes.items()},
                               {"policy_version": count, "env_step": step})
+        # the ensemble's forward models, for a learner that scores its own minibatch rows
+        self.ensemble_weights = Schema(
+            "bagsac.ensemble_weights", 1, {"sender": str, "env_step": int, "updates": int},
+            {k: ArraySpec("<f4", v) for k, v in (ensemble_shapes or {}).items()},
+            {"env_step": step, "updates": count})
         self.lam = Schema("bagsac.lambda", 1, {
             "sender": str, "env_step": int, "lambda": NUMBER, "u": (int, float, type(None)),
             "u_lo": (int, float, type(None)), "u_hi": (int, float, type(None)),

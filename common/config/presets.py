@@ -42,6 +42,11 @@ def _preset_bagsac_state(cfg: RunConfig) -> None:
     cfg.ensemble.target = "state"
 
 
+def _preset_bagsac_row(cfg: RunConfig) -> None:
+    _preset_bagsac(cfg)
+    cfg.guidance.mode = "per-row"
+
+
 PRESETS = {
     "sac": _preset_sac,
     "gsac": _preset_gsac,
@@ -50,6 +55,7 @@ PRESETS = {
     "linear": _preset_linear,
     "threshold": _preset_threshold,
     "bagsac-state": _preset_bagsac_state,
+    "bagsac-row": _preset_bagsac_row,
 }
 
 

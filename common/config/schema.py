@@ -147,6 +147,9 @@ class ClusterConfig:
     eval_actor: bool = True
     publish_every: int = 8  # transitions per message per actor
     weights_every: int = 20  # P: the learner publishes weights every P updates
+    # per-row guidance: the ensemble publishes its forward models every this many env steps
+    # scored, and the learner scores its minibatch rows with the newest
+    ensemble_weights_every: int = 100
     progress_every_s: float = 0.25
     actor_lead: int = 256  # env steps an actor may run ahead of what the learner consumed
     actor_niceness: int = 10  # os.nice() of train and eval actors: the learner comes first

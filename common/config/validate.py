@@ -110,8 +110,8 @@ def validate_train(cfg: RunConfig) -> None:
 
 def validate_cluster(cfg: RunConfig) -> None:
     cl = cfg.cluster
-    for name in ("actors", "envs_per_actor", "publish_every", "weights_every", "actor_lead",
-                 "inbox_capacity"):
+    for name in ("actors", "envs_per_actor", "publish_every", "weights_every",
+                 "ensemble_weights_every", "actor_lead", "inbox_capacity"):
         _require(getattr(cl, name) >= 1, f"cluster.{name}", f"must be >= 1, got {getattr(cl, name)!r}")
     _positive(cl.progress_every_s, "cluster.progress_every_s")
     _require(cl.actor_share >= 1.0 and math.isfinite(cl.actor_share), "cluster.actor_share",

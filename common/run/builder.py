@@ -21,7 +21,7 @@ from torch import nn
 
 from common.run.acting import ActingPolicy
 from common.config import RunConfig
-from common.algo.ensemble import DisagreementEnsemble
+from common.algo.ensemble import DisagreementEnsemble, forward_models
 from common.algo.gsac import GSACLearner
 from common.algo.transitions import replay_columns
 from common.algo.guidance import Schedule, make_schedule as schedule_from_config
@@ -81,6 +81,12 @@ def make_ensemble(cfg: RunConfig) -> DisagreementEnsemble | None:
     if not cfg.ensemble.enabled:
         return None
     return DisagreementEnsemble(cfg, cfg.train.seed + ENSEMBLE_OFFSET)
+
+
+def ensemble_modules(cfg: RunConfig) -> dict[str, nn.Module]:
+    """The ensemble's forward models as its weights message names them (at their initial
+    weights): what a learner under per-row guidance scores its minibatch rows with."""
+    return {"ensemble": forward_models(cfg, cfg.train.seed + ENSEMBLE_OFFSET)}
 
 
 def make_schedule(cfg: RunConfig) -> Schedule:

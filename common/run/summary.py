@@ -55,6 +55,9 @@ class RunSummary:
                                   "(negative when the ensemble is ahead of a learner held at an evaluation "
                                   "or checkpoint step; cluster)")
     max_lambda_lag: int | None = _doc("cluster.max_lambda_lag of the run (cluster)")
+    ensemble_models_lag: dict | None = _doc("per-row guidance, calibrated: env steps between the "
+                                            "ensemble models that scored a minibatch and the "
+                                            "learner's count: mean, max (cluster)")
     initial_weights: str | None = _doc("fingerprint of the initial actors and critic (equal in serial and "
                                         "cluster for a seed)")
     checkpoint_seconds: float | None = _doc("the longest checkpoint write, in seconds")
@@ -64,7 +67,8 @@ class RunSummary:
     learner_waits_s: dict | None = _doc("seconds waited while training, by reason: data, lambda (a fresh "
                                      "enough lambda_t), boundary (rows held at an evaluation or checkpoint "
                                      "step; cluster)")
-    learner_cpu_ms_per_update: dict | None = _doc("learner CPU per update: update, replay_sample, rest (cluster)")
+    learner_cpu_ms_per_update: dict | None = _doc("learner CPU per update: update, replay_sample, row_lambdas "
+                                                  "(per-row guidance), rest (cluster)")
     dropped_payloads: dict | None = _doc("payloads the learner dropped, by reason (cluster)")
     over_share: dict | None = _doc("rows refused per actor beyond its share (cluster)")
     surplus_transitions: int | None = _doc("transitions that arrived after the run's last step (cluster)")

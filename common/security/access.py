@@ -85,11 +85,12 @@ def grants(keys: Keys, name: str) -> Grants:
     g.serve(keys.status(service, instance), asked_as=keys.all_status)
     g.token(keys.alive(service, instance))
     if service == "learner":
-        g.subscribe(keys.all_transitions, keys.lam, keys.all_episodes, keys.eval)
+        g.subscribe(keys.all_transitions, keys.lam, keys.ensemble_weights, keys.all_episodes,
+                    keys.eval)
         g.publish(keys.weights, keys.eval_snapshots, keys.progress, keys.control)
         g.watch(keys.all_alive)
     elif service == "ensemble":
-        g.subscribe(keys.all_transitions, keys.progress).publish(keys.lam)
+        g.subscribe(keys.all_transitions, keys.progress).publish(keys.lam, keys.ensemble_weights)
     elif name == "actor-eval":
         g.subscribe(keys.eval_snapshots).publish(keys.eval)
     elif service == "actor":

@@ -54,6 +54,7 @@ SERIES: dict[str, tuple[str, str, tuple[int, int, int]]] = {
     "/eval/mean_abs_jerk": ("lines", "eval mean |jerk| [m/s^3]", PURPLE),
     "/guidance/lambda": ("faint", "lambda_t (schedule)", BLUE),
     "/guidance/lambda_used": ("faint", "lambda_t used by the learner", ORANGE),
+    "/guidance/lambda_rows_mean": ("lines", "mean lambda_i of a minibatch (per-row)", GREEN),
     "/guidance/lambda_min": ("lines", "lambda_min", GREY),
     "/guidance/lambda_max": ("lines", "lambda_max", GREY),
     "/guidance/warmup_end": ("lines", "end of warmup (W)", RED),

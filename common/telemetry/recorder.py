@@ -54,11 +54,14 @@ def eval_entities(result) -> dict[str, float]:
             **{f"eval/spells/{k}": float(v) for k, v in result.spells.items()}}
 
 
-def guidance_entities(lam: float, u: float | None, calibration: Mapping[str, float]
-                      ) -> dict[str, float]:
+def guidance_entities(lam: float, u: float | None, calibration: Mapping[str, float],
+                      lambda_rows_mean: float | None = None) -> dict[str, float]:
     """lambda_t, log10 u_t with the calibration (u_lo, u_hi or tau) and, once u_lo and u_hi are
-    known, the normalised disagreement clip((u - u_lo)/(u_hi - u_lo), 0, 1) of Eq. 5."""
+    known, the normalised disagreement clip((u - u_lo)/(u_hi - u_lo), 0, 1) of Eq. 5; with a
+    per-row schedule, the mean lambda_i of the last minibatch."""
     out = {"guidance/lambda": lam}
+    if lambda_rows_mean is not None:
+        out["guidance/lambda_rows_mean"] = lambda_rows_mean
     if u is None:
         return out
     out["disagreement/log10_u"] = log10_or_nan(u)

@@ -20,6 +20,7 @@ import numpy as np
 from common.run import builder
 from common.run import checkpoint
 from common.algo.guidance import Schedule
+from common.bus import codec
 from common.bus.intake import Intake, actor_names, version_slack
 from services.context import WAIT_NOTICE_S, ServiceContext
 from common.telemetry.recorder import guidance_entities
@@ -89,6 +90,10 @@ class EnsembleService:
                                               latest_only=True)
         self.last_transitions = time.monotonic()
         self.lambda_tx = ctx.node.publisher(ctx.keys.lam)
+        # per-row guidance: the learner scores its minibatch rows with these models
+        self.weights_tx = ctx.node.publisher(ctx.keys.ensemble_weights) \
+            if self.schedule.per_row else None
+        self.weights_step: int | None = None  # env step of the newest models sent
         ctx.ready()
 
     def counters(self) -> dict[str, Any]:
@@ -112,7 +117,20 @@ class EnsembleService:
             if every and self.env_step % every == 0 and self.env_step < cfg.train.total_steps:
                 self._checkpoint()
         ctx.telemetry.scalar_rows(logged)
+        self._publish_weights()
         self._publish_lambda()
+
+    def _publish_weights(self) -> None:
+        """Under per-row guidance, send the forward models when none went out from this
+        process yet or `cluster.ensemble_weights_every` env steps have been scored since."""
+        every = self.ctx.cfg.cluster.ensemble_weights_every
+        if self.weights_tx is None or (self.weights_step is not None
+                                       and self.env_step - self.weights_step < every):
+            return
+        self.ctx.publish(self.weights_tx, self.ctx.schemas.ensemble_weights,
+                         {"env_step": self.env_step, "updates": self.ensemble.updates},
+                         codec.module_arrays({"ensemble": self.ensemble.model}))
+        self.weights_step = self.env_step
 
     def _checkpoint(self) -> None:
         """Models, replay, calibration and counts, written atomically."""

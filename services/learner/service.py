@@ -25,6 +25,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+import torch
 
 from common.run import builder
 from common.run import checkpoint
@@ -34,6 +35,7 @@ from common.run.acting import ActingPolicy
 from common.bus.session import AliveSet
 from common.config import ConfigError, RunConfig
 from common.run.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
+from common.algo.ensemble import disagreement
 from common.algo.gsac import to_tensors
 from common.bus.intake import Intake, actor_names, check_versions, rows_in_flight
 from common.algo.rate import UpdateRatio
@@ -185,11 +187,19 @@ class LearnerService:
                                  expects_lambda=cfg.ensemble.enabled)
         self.lambda_from_ensemble = self.schedule.needs_disagreement
         self.lam = cfg.guidance.lambda_max if self.lambda_from_ensemble else self.schedule(0)
+        # per-row guidance: the ensemble's newest forward models score each minibatch's rows
+        self.scorer = builder.ensemble_modules(cfg)["ensemble"] if self.schedule.per_row else None
+        self.scorer_step: int | None = None  # env step of the models in `scorer`
+        self.row_lambda_mean: float | None = None  # of the newest minibatch
+        self.models_lag = LagStats()  # env steps the scoring models are behind, per update
         keys, schemas, capacity = ctx.keys, ctx.schemas, cfg.cluster.inbox_capacity
         self.intake = Intake(cfg)
         self.transitions = ctx.node.inbox(keys.all_transitions, schemas.transitions, capacity,
                                           senders=actor_names(cfg))
         self.lambdas = ctx.node.inbox(keys.lam, schemas.lam, capacity)
+        self.ensemble_weights = (ctx.node.inbox(keys.ensemble_weights, schemas.ensemble_weights,
+                                                capacity, latest_only=True)
+                                 if self.scorer is not None else None)
         self.episodes = ctx.node.inbox(keys.all_episodes, schemas.episode, capacity,
                                        senders=actor_names(cfg))
         self.evals = ctx.node.inbox(keys.eval, schemas.eval, capacity)
@@ -235,6 +245,7 @@ class LearnerService:
                 "inserted": dict(self.inserted), "surplus_dropped": self.surplus,
                 "over_share": dict(self.intake.over_share),
                 "lambda": self.lam, "lambda_messages": self.lambda_messages,
+                "ensemble_models_step": self.scorer_step,
                 "lambda_lag": self.lambda_lag.report(), "initial_weights": self.initial_weights,
                 "policy_lag": self.lag_sum / max(self.lag_count, 1),
                 "waits_s": {k: round(v, 1) for k, v in self.waits.items()}}
@@ -287,6 +298,10 @@ class LearnerService:
                 self.lam = msg.scalars["lambda"]
                 self.calibration = {k: msg.scalars[k] for k in ("u_lo", "u_hi")
                                     if msg.scalars[k] is not None}
+        if self.ensemble_weights is not None:
+            for msg in self.ensemble_weights.drain()[-1:]:
+                codec.load_module_arrays({"ensemble": self.scorer}, msg.arrays)
+                self.scorer_step = msg.scalars["env_step"]
         for msg in self.episodes.drain():
             try:
                 check_versions(msg.scalars["policy_version"], self.learner.updates)
@@ -310,18 +325,22 @@ class LearnerService:
             self.lam = self.schedule(self.env_steps)
         done_any = False
         for _ in range(UPDATES_PER_POLL):
-            if self.learner.updates >= self.target_updates() or self._lambda_too_old():
+            if self.learner.updates >= self.target_updates() or self._waits_for_ensemble():
                 break
             if self.lambda_from_ensemble and self.env_steps >= cfg.guidance.warmup_steps:
                 self.lambda_lag.add(self.env_steps - self.lambda_step)  # in warmup it is exact
             start = time.thread_time()
             if self.cpu_start is None:
                 self.cpu_start = start
-            batch = to_tensors(self.replay.sample(cfg.sac.batch_size))
+            sample = self.replay.sample(cfg.sac.batch_size)
             sampled = time.thread_time()
-            metrics = self.learner.update(batch, self.lam)
+            lam = self._row_lambdas(sample) if self.scorer is not None else self.lam
+            weighed = time.thread_time()
+            metrics = self.learner.update(to_tensors(sample), lam)
             self.cpu["replay_sample"] += sampled - start
-            self.cpu["update"] += time.thread_time() - sampled
+            if self.scorer is not None:
+                self.cpu["row_lambdas"] += weighed - sampled
+            self.cpu["update"] += time.thread_time() - weighed
             self.cpu_updates += 1
             check_finite_losses(metrics, self.learner.updates)
             done_any = True
@@ -331,11 +350,33 @@ class LearnerService:
                 self._log_update(metrics)
         return done_any
 
-    def _lambda_too_old(self) -> bool:
+    def _row_lambdas(self, sample: Batch) -> torch.Tensor:
+        """Per-row guidance: each sampled row's lambda_i, Eq. 5 of its disagreement under the
+        ensemble's newest models (lambda_max for every row until calibrated)."""
+        rows = self.schedule.row_lambdas(disagreement(self.scorer, sample), self.calibration)
+        self.row_lambda_mean = float(rows.mean())
+        if self.calibration:
+            self.models_lag.add(self.env_steps - self.scorer_step)
+        return torch.from_numpy(rows)
+
+    def _waits_for_ensemble(self) -> bool:
+        """Whether the update must wait for the ensemble: its newest lambda_t, or its models."""
+        return self._lambda_stale() or self._models_stale()
+
+    def _lambda_stale(self) -> bool:
         """Whether the newest lambda_t is more than `cluster.max_lambda_lag` env steps old."""
         cfg = self.ctx.cfg
         return self.lambda_from_ensemble and lambda_too_old(
             self.env_steps, self.lambda_step, cfg.cluster.max_lambda_lag, cfg.guidance.warmup_steps)
+
+    def _models_stale(self) -> bool:
+        """Per-row guidance, calibrated: whether the ensemble's newest models are older than
+        `cluster.max_lambda_lag` plus the `cluster.ensemble_weights_every` steps between two
+        of them, or none came yet (in the warmup every row gets lambda_max: none are needed)."""
+        cl = self.ctx.cfg.cluster
+        return self.scorer is not None and bool(self.calibration) and (
+            self.scorer_step is None
+            or self.env_steps - self.scorer_step > cl.max_lambda_lag + cl.ensemble_weights_every)
 
     def _log_update(self, metrics: Mapping[str, float]) -> None:
         step = self.env_steps
@@ -343,6 +384,8 @@ class LearnerService:
                   "policy_lag": self.lag_sum / max(self.lag_count, 1), **self.calibration, **metrics}
         entities = {"guidance/lambda_used": self.lam, "throughput/policy_lag": values["policy_lag"],
                     **update_entities(metrics)}
+        if self.row_lambda_mean is not None:
+            values["lambda_rows_mean"] = entities["guidance/lambda_rows_mean"] = self.row_lambda_mean
         if self.lambda_from_ensemble:
             values["lambda_lag"] = entities["throughput/lambda_lag"] = self.env_steps - self.lambda_step
         self.metrics.write("step", step, **values)
@@ -378,6 +421,7 @@ class LearnerService:
         now = time.monotonic()
         state = checkpoint.capture(
             self, CHECKPOINTED, lag=[self.lag_sum, self.lag_count], lambda_lag=vars(self.lambda_lag),
+            models_lag=vars(self.models_lag),
             train_seconds=now - (self.first_insert or now), metrics_bytes=self.metrics.tell())
         self.checkpoint_seconds.append(checkpoint.save(self.ctx.checkpoint_path(), state))
         self.last_checkpoint = self.env_steps
@@ -389,6 +433,7 @@ class LearnerService:
     def _restore(self, state: dict[str, Any]) -> None:
         self.lag_sum, self.lag_count = state["lag"]
         vars(self.lambda_lag).update(state["lambda_lag"])
+        vars(self.models_lag).update(state.get("models_lag", {}))  # none before per-row guidance
         self.first_insert = time.monotonic() - state["train_seconds"]
         checkpoint.restore(self, CHECKPOINTED, state)
         self.intake.known(state["inserted"])
@@ -486,9 +531,12 @@ class LearnerService:
             waiting = f" | waiting for transitions on {self.ctx.keys.all_transitions}"
         elif self.lambda_from_ensemble and self.lambda_messages == 0:
             waiting = f" | no lambda yet on {self.ctx.keys.lam}"
-        elif self._lambda_too_old():
+        elif self._lambda_stale():
             waiting = (f" | waiting for a lambda newer than {self.env_steps - cfg.cluster.max_lambda_lag}"
                        f" env steps (newest: {self.lambda_step})")
+        elif self._models_stale():
+            waiting = (f" | waiting for the ensemble's models on {self.ctx.keys.ensemble_weights} "
+                       f"(newest: env step {self.scorer_step})")
         elif self.next_snapshot and self.env_steps == self.next_snapshot \
                 and EVAL_ACTOR not in self.alive.names:
             waiting = f" | waiting for {EVAL_ACTOR} to evaluate env step {self.next_snapshot}"
@@ -502,7 +550,8 @@ class LearnerService:
         if not self.cpu_updates or self.cpu_start is None:
             return None
         loop = self.cpu_training if self.cpu_training is not None else time.thread_time() - self.cpu_start
-        ms = {k: 1e3 * self.cpu[k] / self.cpu_updates for k in ("update", "replay_sample")}
+        parts = ("update", "replay_sample") + (("row_lambdas",) if self.scorer is not None else ())
+        ms = {k: 1e3 * self.cpu[k] / self.cpu_updates for k in parts}
         ms["rest"] = 1e3 * loop / self.cpu_updates - sum(ms.values())
         return ms
 
@@ -528,6 +577,7 @@ class LearnerService:
             last_eval_return=self.last_eval_return, eval_seconds=self.eval_seconds,
             policy_lag=self.lag_sum / max(self.lag_count, 1),
             lambda_lag=self.lambda_lag.report(), max_lambda_lag=ctx.cfg.cluster.max_lambda_lag,
+            ensemble_models_lag=self.models_lag.report(),
             initial_weights=self.initial_weights,
             checkpoint_seconds=max(self.checkpoint_seconds, default=None),
             last_checkpoint=self.last_checkpoint,

@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+import torch
 
 from common.run import builder
 from common.run import checkpoint
@@ -102,14 +103,22 @@ class SerialTrainer:
         lam = self.schedule(t, u)
 
         step_losses: Mapping[str, float] = {}
+        row_lambdas = None
         while self.learner.updates < self.rate.target_updates(t + 1):
-            batch = to_tensors(self.replay.sample(cfg.sac.batch_size))
-            step_losses = self.learner.update(batch, lam)
+            sample = self.replay.sample(cfg.sac.batch_size)
+            used: float | torch.Tensor = lam
+            if self.schedule.per_row:  # each row's lambda_i from the ensemble as it is now
+                row_lambdas = self.schedule.row_lambdas(self.ensemble.disagreement(sample),
+                                                        self.schedule.calibration())
+                used = torch.from_numpy(row_lambdas)
+            step_losses = self.learner.update(to_tensors(sample), used)
             check_finite_losses(step_losses, self.learner.updates)
         ensemble_loss = self.ensemble.train_step() if self.ensemble is not None else None
 
         step_values: dict[str, Any] = {"lambda": lam, "u": u, "updates": self.learner.updates,
                                        **self.schedule.calibration(), **step_losses}
+        if row_lambdas is not None:
+            step_values["lambda_rows_mean"] = float(row_lambdas.mean())
         if ensemble_loss is not None:
             step_values["ensemble_loss"] = ensemble_loss
         self.metrics.write("step", t, **step_values)
@@ -182,7 +191,8 @@ class SerialTrainer:
         return summary.to_dict()
 
     def _log_step(self, t: int, values: dict[str, Any], losses: Mapping[str, float]) -> None:
-        scalars = guidance_entities(values["lambda"], values["u"], self.schedule.calibration())
+        scalars = guidance_entities(values["lambda"], values["u"], self.schedule.calibration(),
+                                    values.get("lambda_rows_mean"))
         if t % self.cfg.train.log_every == 0:
             scalars.update(update_entities(losses))
             if "ensemble_loss" in values:
