@@ -50,7 +50,8 @@ def value_bounds(cfg: RunConfig) -> ValueBounds:
     """The limits of a run's message values, from its env and its schedule."""
     return ValueBounds(observation=observation_bound(cfg.env, cfg.pomdp), state=state_bound(cfg.env),
                        reward=reward_range(cfg.env),
-                       lam=schedule_class(cfg.guidance).lambda_range(cfg.guidance))
+                       lam=schedule_class(cfg.guidance).lambda_range(cfg.guidance),
+                       env_index=(0.0, float(cfg.cluster.envs_per_actor - 1)))
 
 
 def run_schemas(cfg: RunConfig, with_weights: bool = True) -> wire.Schemas:

@@ -3,7 +3,8 @@ both derived from this list.
 
 Each column has a width (a name from `common.env.spec.Dims`, or none for a scalar), a dtype on
 the wire, the bound its values must lie in (a name the receiver resolves, see
-common.bus.bounds.ValueBounds), whether only guided methods carry it (the privileged state) and
+common.bus.bounds.ValueBounds), whether only guided methods carry it (the privileged state) or
+only recurrent ones (what their GRUs read besides o_t, and which env a row is from), and
 whether replay stores it (some columns are bookkeeping for the receiver only).
 """
 
@@ -22,6 +23,7 @@ class Column:
     dtype: str  # numpy dtype string on the wire
     bound: str  # the name of its value bound
     guided_only: bool = False  # the privileged state: absent for vanilla SAC
+    recurrent_only: bool = False  # GRU-SAC's inputs and streams
     in_replay: bool = True
 
 
@@ -35,12 +37,18 @@ COLUMNS = (
     Column("guided_step", None, "|u1", "flag", in_replay=False),  # 1: the guiding actor acted
     Column("state", "state", "<f4", "state", guided_only=True),
     Column("next_state", "state", "<f4", "state", guided_only=True),
+    Column("prev_action", "action", "<f4", "action", recurrent_only=True),  # a_{t-1}; 0 at a start
+    Column("prev_reward", None, "<f4", "reward", recurrent_only=True),  # r_{t-1}; 0 at a start
+    Column("first", None, "|u1", "flag", recurrent_only=True),  # 1: the episode's first step
+    Column("env_index", None, "|u1", "env_index", recurrent_only=True, in_replay=False),
 )
 
 
 def columns(cfg: RunConfig) -> tuple[Column, ...]:
-    """The columns a run's transitions carry (no state columns unless the method is guided)."""
-    return tuple(c for c in COLUMNS if cfg.sac.guided or not c.guided_only)
+    """The columns a run's transitions carry (no state columns unless the method is guided,
+    no recurrent ones unless it is recurrent)."""
+    return tuple(c for c in COLUMNS if (cfg.sac.guided or not c.guided_only)
+                 and (cfg.recurrent.enabled or not c.recurrent_only))
 
 
 def row_shape(column: Column, widths: Dims) -> tuple[int, ...]:

@@ -21,13 +21,15 @@ class ValueBounds:
     reward: tuple[float, float]
     lam: tuple[float, float]  # every lambda_t the run's schedule can produce
     action: tuple[float, float] = (-1.0, 1.0)
+    env_index: tuple[float, float] = (0.0, 0.0)  # which env of its actor a row is from
 
     def interval(self, name: str) -> tuple[float, float]:
         """The interval a bound name stands for."""
         symmetric = {"observation": self.observation, "state": self.state}
         if name in symmetric:
             return -symmetric[name], symmetric[name]
-        fixed = {"reward": self.reward, "action": self.action, "flag": (0.0, 1.0), "count": COUNT}
+        fixed = {"reward": self.reward, "action": self.action, "flag": (0.0, 1.0), "count": COUNT,
+                 "env_index": self.env_index}
         return fixed[name]
 
 

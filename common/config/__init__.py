@@ -12,10 +12,11 @@ from common.config.presets import PRESETS, apply_level, env_short, preset
 from common.config.schema import (ENSEMBLE_TARGETS, ENV_IDS, OCCLUSION_MODES, PLACEMENTS,
                                   POMDP_LEVELS, UPDATE_MODES, ClusterConfig, ConfigError,
                                   EnsembleConfig, EnvConfig, GuidanceConfig, PomdpConfig,
-                                  RunConfig, SACConfig, TrainConfig)
+                                  RecurrentConfig, RunConfig, SACConfig, TrainConfig)
 
 __all__ = ["PROCESS_LOCAL_FIELDS", "config_differences", "from_dict", "from_saved", "lookup",
            "set_field", "update_from_dict", "PRESETS", "apply_level", "env_short", "preset",
            "ENSEMBLE_TARGETS", "ENV_IDS", "OCCLUSION_MODES", "PLACEMENTS", "POMDP_LEVELS",
            "UPDATE_MODES", "ClusterConfig", "ConfigError", "EnsembleConfig", "EnvConfig",
-           "GuidanceConfig", "PomdpConfig", "RunConfig", "SACConfig", "TrainConfig"]
+           "GuidanceConfig", "PomdpConfig", "RecurrentConfig", "RunConfig", "SACConfig",
+           "TrainConfig"]

@@ -47,6 +47,12 @@ def _preset_bagsac_row(cfg: RunConfig) -> None:
     cfg.guidance.mode = "per-row"
 
 
+def _preset_gru_sac(cfg: RunConfig) -> None:
+    _preset_sac(cfg)
+    cfg.recurrent.enabled = True
+    cfg.sac.update = "autograd"
+
+
 PRESETS = {
     "sac": _preset_sac,
     "gsac": _preset_gsac,
@@ -56,6 +62,7 @@ PRESETS = {
     "threshold": _preset_threshold,
     "bagsac-state": _preset_bagsac_state,
     "bagsac-row": _preset_bagsac_row,
+    "gru-sac": _preset_gru_sac,
 }
 
 

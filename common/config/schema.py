@@ -110,6 +110,21 @@ class EnsembleConfig:
 
 
 @dataclass
+class RecurrentConfig:
+    """GRU-SAC (preset gru-sac): a recurrent control actor and twin critic, each with its own
+    GRU over the embedded (o_t, a_{t-1}, r_{t-1}), the design of Ni et al. 2022; no teacher."""
+
+    enabled: bool = False
+    gru_size: int = 128
+    observation_embed: int = 64
+    action_embed: int = 16
+    reward_embed: int = 16
+    # L: a minibatch is sac.batch_size transitions, as sac.batch_size / L subsequences of L
+    # consecutive steps of one env, each from a zero hidden state, masked after an episode's end
+    sequence_length: int = 16
+
+
+@dataclass
 class GuidanceConfig:
     """How lambda_t, the weight of the distillation term, is chosen."""
 
@@ -182,6 +197,7 @@ class RunConfig:
     pomdp: PomdpConfig = field(default_factory=PomdpConfig)
     sac: SACConfig = field(default_factory=SACConfig)
     ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
+    recurrent: RecurrentConfig = field(default_factory=RecurrentConfig)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)

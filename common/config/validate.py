@@ -83,6 +83,26 @@ def validate_ensemble(cfg: RunConfig) -> None:
                  "must be 'obs' when sac.guided is false (no privileged state)")
 
 
+def validate_recurrent(cfg: RunConfig) -> None:
+    rec = cfg.recurrent
+    for name in ("gru_size", "observation_embed", "action_embed", "reward_embed", "sequence_length"):
+        _require(getattr(rec, name) >= 1, f"recurrent.{name}", "must be >= 1")
+    if not rec.enabled:
+        return
+    L = rec.sequence_length
+    _require(cfg.sac.batch_size % L == 0, "recurrent.sequence_length",
+             f"must divide sac.batch_size ({cfg.sac.batch_size}), got {L}")
+    _require(cfg.sac.buffer_size >= L * cfg.cluster.actors * cfg.cluster.envs_per_actor,
+             "sac.buffer_size", "must hold a subsequence of every env of every actor")
+    _require(not cfg.sac.guided, "sac.guided", "must be false with recurrent.enabled (no teacher)")
+    _require(cfg.pomdp.history_length == 1, "pomdp.history_length",
+             "must be 1 with recurrent.enabled (the GRU is the memory)")
+    _require(not cfg.ensemble.enabled, "ensemble.enabled", "must be false with recurrent.enabled")
+    _require(cfg.sac.update == "autograd", "sac.update",
+             f"must be 'autograd' with recurrent.enabled (GRU-SAC has no hand-written gradients), "
+             f"got {cfg.sac.update!r}")
+
+
 def validate_guidance(cfg: RunConfig) -> None:
     """The schedule's numbers; which modes exist and what each needs is the schedules' own
     check (common.algo.guidance.check)."""
@@ -124,8 +144,8 @@ def validate_cluster(cfg: RunConfig) -> None:
              f"must be one of {', '.join(PLACEMENTS)}, got {cl.placement!r}")
 
 
-SECTIONS = (validate_env, validate_pomdp, validate_sac, validate_ensemble, validate_guidance,
-            validate_train, validate_cluster)
+SECTIONS = (validate_env, validate_pomdp, validate_sac, validate_ensemble, validate_recurrent,
+            validate_guidance, validate_train, validate_cluster)
 
 
 def validate(cfg: RunConfig) -> None:

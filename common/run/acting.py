@@ -1,7 +1,9 @@
 """The acting side: policies for inference and the env loop of Algorithm 1's interaction step.
 
 On each env the guiding actor pi_g(a|s_t) acts on even steps and the control actor pi_c(a|h_t)
-on odd steps; vanilla SAC has only the control actor and its transitions carry no state.
+on odd steps; vanilla SAC has only the control actor and its transitions carry no state. A
+recurrent control actor (GRU-SAC) carries a hidden state per env, reset at each episode's
+start, and reads (o_t, a_{t-1}, r_{t-1}).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from torch import nn
 
 from common.config import RunConfig
 from common.env.spec import ACTION_DIM, dims
+from common.algo.gru_sac import RecurrentActor
 from common.algo.networks import SquashedGaussianActor
 from common.env.pomdp import PomdpEnv, Step
 
@@ -37,6 +40,7 @@ class ActingPolicy:
         self.control = modules["control"]
         self.guiding = modules.get("guiding")
         self.version = version
+        self.recurrent = isinstance(self.control, RecurrentActor)
 
     def modules(self) -> dict[str, nn.Module | None]:
         """The actors by name, as published (None: a method without a guiding actor)."""
@@ -48,7 +52,8 @@ class ActingPolicy:
         net = dict(hidden=cfg.sac.hidden_size, layers=cfg.sac.num_layers)
         widths = dims(cfg)
         modules: dict[str, nn.Module] = {
-            "control": SquashedGaussianActor(widths.history, widths.action, **net)}
+            "control": RecurrentActor(widths.history, widths.action, cfg) if cfg.recurrent.enabled
+            else SquashedGaussianActor(widths.history, widths.action, **net)}
         if cfg.sac.guided:
             modules["guiding"] = SquashedGaussianActor(widths.state, widths.action, **net)
         return cls(modules)
@@ -64,6 +69,15 @@ class ActingPolicy:
         inp = torch.from_numpy(x).unsqueeze(0)
         action = actor.deterministic(inp) if deterministic else actor(inp)[0]
         return action[0].numpy()
+
+    def act_recurrent(self, obs: np.ndarray, prev_action: np.ndarray, prev_reward: np.ndarray,
+                      hidden: torch.Tensor | None, deterministic: bool = False
+                      ) -> tuple[np.ndarray, torch.Tensor]:
+        """The recurrent control actor on a batch of envs (n, ·), prev_reward (n,), from their
+        hidden states (1, n, H; None: zeros, episodes' starts): actions (n, A), new states."""
+        action, hidden = self.control.act(torch.from_numpy(obs), torch.from_numpy(prev_action),
+                                          torch.from_numpy(prev_reward), hidden, deterministic)
+        return action.numpy(), hidden
 
     @torch.no_grad()
     def act_batch(self, histories: np.ndarray, deterministic: bool = False) -> np.ndarray:
@@ -120,7 +134,8 @@ class EnvLoop:
     """Steps one POMDP env with the alternating-actor protocol; one transition per call.
 
     It remembers the generators' state at the start of the current episode and the actions
-    taken since: that is its checkpoint, since the simulation is deterministic given both.
+    taken since: that is its checkpoint, since the simulation is deterministic given both (and,
+    for a recurrent actor, its hidden state, which depends on the weights that acted).
     """
 
     def __init__(self, env: PomdpEnv, policy: ActingPolicy, cfg: RunConfig):
@@ -134,11 +149,18 @@ class EnvLoop:
         self.episode_start = None if first else self.env.rng_state()
         self.state, self.history = self.env.reset()
         self.episode_actions: list[np.ndarray] = []
+        # a recurrent actor's inputs besides o_t, and its hidden state (None: zeros)
+        self.prev_action, self.prev_reward = np.zeros(ACTION_DIM, dtype=np.float32), 0.0
+        self.memory: torch.Tensor | None = None
 
     def state_dict(self) -> dict:
-        """The episode's starting generator states and actions so far, and the step count."""
-        return {"steps": self.steps, "episode_start": self.episode_start,
-                "actions": np.asarray(self.episode_actions, dtype=np.float32).reshape(-1, ACTION_DIM)}
+        """The episode's starting generator states and actions so far, the step count, and a
+        recurrent actor's hidden state."""
+        state = {"steps": self.steps, "episode_start": self.episode_start,
+                 "actions": np.asarray(self.episode_actions, dtype=np.float32).reshape(-1, ACTION_DIM)}
+        if self.policy.recurrent:
+            state["memory"] = None if self.memory is None else self.memory.numpy().copy()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         """Re-simulate the checkpointed episode up to where it was (same env, same config)."""
@@ -147,12 +169,16 @@ class EnvLoop:
             self.state, self.history = self.env.reset()
         self.tracker.reset()
         self.episode_start, self.episode_actions = state["episode_start"], []
+        self.prev_action, self.prev_reward = np.zeros(ACTION_DIM, dtype=np.float32), 0.0
         for action in np.asarray(state["actions"], dtype=np.float32):
             out = self.env.step(action)
             self.tracker.add(action, out.reward, out.speed)
             self.episode_actions.append(action)
             self.state, self.history = out.state, out.history
+            self.prev_action, self.prev_reward = action, out.reward
         self.steps = state["steps"]
+        if self.policy.recurrent and state["memory"] is not None:
+            self.memory = torch.from_numpy(np.asarray(state["memory"], dtype=np.float32))
 
     def guiding_turn(self) -> bool:
         """Whether the next step is the guiding actor's (even steps of a guided method)."""
@@ -161,7 +187,13 @@ class EnvLoop:
     def step(self) -> tuple[dict[str, np.ndarray | float], EpisodeStats | None]:
         """Act, step the env, and return the transition (and the episode's stats if it ended)."""
         use_guiding = self.guiding_turn()
-        action = self.policy.act(self.history, self.state if use_guiding else None)
+        if self.policy.recurrent:
+            actions, self.memory = self.policy.act_recurrent(
+                self.history[None], self.prev_action[None],
+                np.array([self.prev_reward], dtype=np.float32), self.memory)
+            action = actions[0]
+        else:
+            action = self.policy.act(self.history, self.state if use_guiding else None)
         out = self.env.step(action)
         transition: dict[str, np.ndarray | float] = {
             "history": self.history, "action": action.astype(np.float32), "reward": out.reward,
@@ -169,6 +201,10 @@ class EnvLoop:
         }
         if self.guided:
             transition.update(state=self.state, next_state=out.state)
+        if self.policy.recurrent:
+            transition.update(prev_action=self.prev_action, prev_reward=self.prev_reward,
+                              first=float(not self.episode_actions))
+            self.prev_action, self.prev_reward = transition["action"], out.reward
         self.tracker.add(action, out.reward, out.speed)
         self.episode_actions.append(transition["action"])
         self.steps += 1
@@ -225,6 +261,33 @@ class EvalResult:
     spells: dict[str, float] = field(default_factory=dict)
 
 
+class RecurrentMemory:
+    """The deterministic recurrent actor's inputs and hidden states for a set of evaluation
+    episodes played together, by episode index (zeros at an episode's start)."""
+
+    def __init__(self, policy: ActingPolicy):
+        self.policy = policy
+        self.prev_action: dict[int, np.ndarray] = {}
+        self.prev_reward: dict[int, float] = {}
+        self.hidden: dict[int, torch.Tensor] = {}
+
+    def act(self, order: list[int], observed: np.ndarray) -> np.ndarray:
+        """Actions of the episodes in `order` on their observations, one batched forward."""
+        size = self.policy.control.encoder.size
+        zeros = np.zeros(ACTION_DIM, dtype=np.float32)
+        hidden = torch.stack([self.hidden.get(i, torch.zeros(size)) for i in order])[None]
+        actions, hidden = self.policy.act_recurrent(
+            observed, np.stack([self.prev_action.get(i, zeros) for i in order]),
+            np.array([self.prev_reward.get(i, 0.0) for i in order], dtype=np.float32),
+            hidden, deterministic=True)
+        self.hidden.update(zip(order, hidden[0]))
+        return actions
+
+    def observe(self, i: int, action: np.ndarray, reward: float) -> None:
+        """Episode i took `action` and got `reward`: its next step's a_{t-1}, r_{t-1}."""
+        self.prev_action[i], self.prev_reward[i] = action.astype(np.float32), reward
+
+
 def evaluate(policy: ActingPolicy, envs: Sequence[PomdpEnv], cfg: RunConfig, base_seed: int,
              scene: EpisodeRecorder | None = None, label: int = 0) -> EvalResult:
     """Run `train.eval_episodes` episodes of the deterministic control actor on o_t only, up to
@@ -242,6 +305,7 @@ def evaluate(policy: ActingPolicy, envs: Sequence[PomdpEnv], cfg: RunConfig, bas
     for first in range(0, count, len(envs)):
         running: dict[int, tuple[PomdpEnv, EpisodeTracker]] = {}
         histories: dict[int, np.ndarray] = {}
+        memory = RecurrentMemory(policy) if policy.recurrent else None
         for env, i in zip(envs, range(first, min(count, first + len(envs)))):
             _, histories[i] = env.reset(seed=base_seed + i)
             running[i] = (env, episode_tracker(env, cfg))
@@ -250,7 +314,9 @@ def evaluate(policy: ActingPolicy, envs: Sequence[PomdpEnv], cfg: RunConfig, bas
             scene.begin(running[0][0], label)
         while running:
             order = list(running)
-            actions = policy.act_batch(np.stack([histories[i] for i in order]), deterministic=True)
+            observed = np.stack([histories[i] for i in order])
+            actions = (memory.act(order, observed) if memory is not None
+                       else policy.act_batch(observed, deterministic=True))
             for i, action in zip(order, actions):
                 env, tracker = running[i]
                 out = env.step(action)
@@ -259,6 +325,8 @@ def evaluate(policy: ActingPolicy, envs: Sequence[PomdpEnv], cfg: RunConfig, bas
                 tracker.add(action, out.reward, out.speed)
                 spells.add(out)
                 histories[i] = out.history
+                if memory is not None:
+                    memory.observe(i, action, out.reward)
                 if out.terminated or out.truncated:
                     finished[i] = tracker.finish(out.crashed)
                     del running[i]

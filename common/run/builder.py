@@ -23,6 +23,8 @@ from common.run.acting import ActingPolicy
 from common.config import RunConfig
 from common.algo.ensemble import DisagreementEnsemble, forward_models
 from common.algo.gsac import GSACLearner
+from common.algo.gru_sac import GRUSACLearner
+from common.algo.sequence_replay import SequenceReplay
 from common.algo.transitions import replay_columns
 from common.algo.guidance import Schedule, make_schedule as schedule_from_config
 from common.algo.manual_gsac import ManualGradientGSACLearner
@@ -43,16 +45,18 @@ def seed_process(seed: int, threads: int) -> None:
     torch.set_num_threads(threads)
 
 
-def make_learner(cfg: RunConfig) -> GSACLearner:
-    """The GSAC networks and optimisers, initialised from `train.seed`, with the update of
-    `sac.update`."""
+def make_learner(cfg: RunConfig) -> GSACLearner | GRUSACLearner:
+    """The GSAC (or, recurrent, GRU-SAC) networks and optimisers, initialised from
+    `train.seed`, with the update of `sac.update`."""
     torch.manual_seed(cfg.train.seed)
+    if cfg.recurrent.enabled:
+        return GRUSACLearner(cfg)
     if cfg.sac.update == "autograd":
         return GSACLearner(cfg)
     return ManualGradientGSACLearner(cfg, compiled=cfg.sac.update == "compiled")
 
 
-def make_training_learner(cfg: RunConfig) -> GSACLearner:
+def make_training_learner(cfg: RunConfig) -> GSACLearner | GRUSACLearner:
     """make_learner for a process that trains: a compiled update is compiled before it returns,
     so that no update waits for it (the first compile on a machine is the slow one)."""
     learner = make_learner(cfg)
@@ -71,8 +75,12 @@ def seed_actor_noise(cfg: RunConfig, actor_index: int) -> None:
     torch.manual_seed(cfg.train.seed + ACTOR_NOISE_OFFSET + actor_index)
 
 
-def make_replay(cfg: RunConfig) -> ReplayBuffer:
-    """The learner's replay of the method's transition columns."""
+def make_replay(cfg: RunConfig, streams: int = 1) -> ReplayBuffer | SequenceReplay:
+    """The learner's replay of the method's transition columns; a recurrent method's keeps
+    each of the `streams` envs that feed it in its own order."""
+    if cfg.recurrent.enabled:
+        return SequenceReplay(cfg.sac.buffer_size, replay_columns(cfg), streams,
+                              cfg.recurrent.sequence_length, cfg.train.seed)
     return ReplayBuffer(cfg.sac.buffer_size, replay_columns(cfg), cfg.train.seed)
 
 
@@ -116,7 +124,7 @@ def make_eval_envs(cfg: RunConfig) -> list[PomdpEnv]:
             for j in range(max(cfg.train.eval_episodes, 1))]
 
 
-def learner_fingerprint(learner: GSACLearner) -> str:
+def learner_fingerprint(learner: GSACLearner | GRUSACLearner) -> str:
     """The fingerprint of the learner's actors and critic (e.g. its initial weights)."""
     return fingerprint({"critic": learner.critic, **learner.policy_modules()})
 

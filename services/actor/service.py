@@ -171,11 +171,12 @@ class ActorService:
             if self._too_far_ahead():
                 notice = self._wait(f"the learner to catch up ({ctx.keys.progress})", notice)
                 continue
-            for loop in self.loops:
+            for env_index, loop in enumerate(self.loops):
                 guided = loop.guiding_turn()
                 transition, finished = loop.step()
                 transition["policy_version"] = self.policy.version
                 transition["guided_step"] = guided
+                transition["env_index"] = env_index  # carried by recurrent methods only
                 pending.append(transition)
                 if finished is not None:
                     self.episodes += 1

@@ -71,6 +71,12 @@ def take_rows(pending: deque[tuple[str, Batch]], room: int) -> list[tuple[str, B
     return taken
 
 
+def stream_of(sender: str, env_index: np.ndarray, cfg: RunConfig) -> np.ndarray:
+    """The sequence replay's stream of each row: train actor i's env e is stream i x E + e
+    (E = cluster.envs_per_actor; the wire has checked e < E and the name)."""
+    return int(sender.removeprefix("actor-")) * cfg.cluster.envs_per_actor + env_index.astype(np.int64)
+
+
 def insert_room(env_steps: int, total_steps: int, boundaries: tuple[int, ...]) -> int:
     """Rows that may enter the replay: up to the run's total, and no further than the next
     boundary (an evaluation or checkpoint step; 0 for none)."""
@@ -180,7 +186,7 @@ class LearnerService:
             raise
         self.initial_weights = builder.learner_fingerprint(self.learner)
         self.policy = ActingPolicy(self.learner.policy_modules())
-        self.replay = builder.make_replay(cfg)
+        self.replay = builder.make_replay(cfg, streams=cfg.cluster.actors * cfg.cluster.envs_per_actor)
         self.schedule = builder.make_schedule(cfg)
         self.rate = UpdateRatio.of(cfg)
         self.watchdog = Watchdog(cfg.cluster.stall_timeout_s, cfg.cluster.lambda_timeout_s,
@@ -262,7 +268,10 @@ class LearnerService:
     def _insert(self) -> None:
         """Move received rows into the replay, as far as `_insert_limit` allows."""
         for sender, batch in take_rows(self.pending, self._insert_limit()):
-            self.replay.add_batch(batch)
+            if self.ctx.cfg.recurrent.enabled:  # each env of each actor is a stream of its own
+                self.replay.add_batch(batch, stream_of(sender, batch["env_index"], self.ctx.cfg))
+            else:
+                self.replay.add_batch(batch)
             if self.first_insert is None:
                 self.first_insert = time.monotonic()
             n = len(batch["reward"])
