@@ -87,6 +87,10 @@ def bench_update(args: argparse.Namespace) -> dict:
     print(f"  per-row guidance: scoring a minibatch {r['row_lambdas_ms']:.2f} ms, compiled update "
           f"{r['update_per_row_ms']:.2f} ms with a lambda per row against {r['update_single_ms']:.2f}"
           f" ms with one: +{r['added_fraction']:.0%} per update", flush=True)
+    rows["gru_sac"] = r = update.measure_recurrent(batch=256)
+    print(f"  gru-sac update (autograd, {256 // r['sequence_length']} x {r['sequence_length']} "
+          f"steps): {r['gru_sac_ms']:.2f} ms CPU, x{r['ratio']:.1f} sac's compiled update "
+          f"({r['sac_ms']:.2f} ms)", flush=True)
     return rows
 
 

@@ -34,6 +34,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from bench.reference_gsac import ReferenceGSACLearner
 from common.config import RunConfig, preset
+from common.algo.gru_sac import GRUSACLearner
 from common.algo.gsac import GSACLearner, to_tensors
 from common.algo.transitions import replay_columns
 from common.algo.manual_gsac import ManualGradientGSACLearner
@@ -205,6 +206,46 @@ def measure_per_row(batch: int = 256, repeats: int = 15) -> dict[str, Any]:
     ms = {f"{name}_ms": 1e3 * statistics.median(v) for name, v in rounds.items()}
     added = ms["row_lambdas_ms"] + ms["update_per_row_ms"] - ms["update_single_ms"]
     return {"batch": batch, "repeats": repeats, **ms, "added_fraction": added / ms["update_single_ms"]}
+
+
+def sequence_batch(cfg: RunConfig, batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """`fixed_batch` as a recurrent method samples it: batch / L subsequences of L steps, every
+    step kept."""
+    L = cfg.recurrent.sequence_length
+    flat = fixed_batch(cfg, batch, seed)
+    out = {k: v.reshape(L, batch // L, *v.shape[1:]) for k, v in flat.items()}
+    out["first"] = torch.zeros(L, batch // L)
+    out["mask"] = torch.ones(L, batch // L)
+    return out
+
+
+def measure_recurrent(batch: int = 256, repeats: int = 15) -> dict[str, Any]:
+    """GRU-SAC's update (autograd, batch transitions as batch / L subsequences) beside vanilla
+    SAC's compiled update on as many transitions, interleaved, one torch thread; CPU-time
+    medians."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        configs = {method: preset(method) for method in ("gru-sac", "sac")}
+        for c in configs.values():
+            c.sac.batch_size = batch
+            c.validate()
+        gru = GRUSACLearner(configs["gru-sac"])
+        sac = ManualGradientGSACLearner(configs["sac"], compiled=True)
+        sequences, flat = sequence_batch(configs["gru-sac"], batch), fixed_batch(configs["sac"], batch)
+        steps = {"gru_sac": lambda: gru.update(sequences), "sac": lambda: sac.update(flat, 0.0)}
+        for step in steps.values():
+            for _ in range(WARMUP_UPDATES):
+                step()
+        rounds: dict[str, list[float]] = {name: [] for name in steps}
+        for _ in range(repeats):
+            for name, step in steps.items():
+                rounds[name].append(time_block(step, UPDATES_PER_BLOCK)[1])
+    finally:
+        torch.set_num_threads(threads)
+    ms = {f"{name}_ms": 1e3 * statistics.median(v) for name, v in rounds.items()}
+    return {"batch": batch, "sequence_length": configs["gru-sac"].recurrent.sequence_length,
+            "repeats": repeats, **ms, "ratio": ms["gru_sac_ms"] / ms["sac_ms"]}
 
 
 def print_table(results: list[dict[str, Any]]) -> None:

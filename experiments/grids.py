@@ -17,6 +17,8 @@ MORE_SEEDS = (3, 11)  # the severe table at 5 seeds: the paper's three and two m
 PAPER_LEVELS = ("mild", "moderate", "severe")
 PAPER_METHODS = ("sac", "fixed", "gsac", "bagsac", "linear")
 ALL_METHODS = PAPER_METHODS + ("threshold", "bagsac-state")
+# the paper's untested claims: sudden blind spells, a per-row lambda, a recurrent baseline
+CLAIMS_METHODS = ("sac", "gru-sac", "gsac", "linear", "bagsac", "bagsac-state", "bagsac-row")
 PAPER_STEPS = 50_000
 PAPER_ENV = "highway-v0"
 
@@ -100,6 +102,8 @@ def _grids() -> dict[str, list[RunSpec]]:
         "ablation-occlusion": cross(("bagsac", "bagsac-state", "linear"), severe, PAPER_SEEDS,
                                     [[], [("pomdp.occlusion_mode", "markov"),
                                           ("pomdp.mean_burst_length", 5.0)]]),
+        # Does adaptive guidance win where uncertainty shifts abruptly, per row, or against a GRU?
+        "claims": cross(CLAIMS_METHODS, ("blackout", "severe"), PAPER_SEEDS),
         # The paper's "raw (unnormalized) kinematics features" read as `normalize: false`.
         "normalize": cross(("bagsac", "bagsac-state"), severe, (42,), [[("env.normalize", False)]]),
         # obs vs state ensemble target, every level (the paper's proposed fix)
@@ -120,7 +124,8 @@ def _grids() -> dict[str, list[RunSpec]]:
     grids["ablations"] = [s for name, g in grids.items() if name.startswith("ablation-") for s in g]
     grids["paper"] = list(dict.fromkeys(grids["main"] + grids["ablations"]))
     # The whole evidence, each table complete before the next: main, severe at 5 seeds, ablations
-    grids["evidence"] = list(dict.fromkeys(grids["main"] + grids["severe-5seeds"] + grids["ablations"]))
+    grids["evidence"] = list(dict.fromkeys(grids["main"] + grids["severe-5seeds"] + grids["ablations"]
+                                           + grids["claims"]))
     return grids
 
 
@@ -133,7 +138,8 @@ def grid(name: str, update: str | None = None) -> list[RunSpec]:
     if name not in GRIDS:
         raise KeyError(f"unknown grid {name!r}; choose one of {', '.join(GRIDS)}")
     specs = list(dict.fromkeys(GRIDS[name]))
-    if update is not None:
-        specs = [replace(s, overrides=s.overrides + _non_default(s.method, [("sac.update", update)]))
+    if update is not None:  # a recurrent method has one update path, autograd
+        specs = [s if preset(s.method).recurrent.enabled else
+                 replace(s, overrides=s.overrides + _non_default(s.method, [("sac.update", update)]))
                  for s in specs]
     return specs

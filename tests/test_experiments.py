@@ -36,6 +36,9 @@ def test_grids_hold_the_paper_protocol():
             for s in grid("ablation-lambda-max")} == {0.1, 0.25, 0.5, 1.0}
     markov = [s for s in grid("ablation-occlusion") if s.overrides]
     assert markov and all(dict(s.overrides)["pomdp.occlusion_mode"] == "markov" for s in markov)
+    claims = grid("claims")  # 7 methods x (blackout, severe) x 3 seeds; severe shares main's
+    assert len(claims) == 42 and {s.level for s in claims} == {"blackout", "severe"}
+    assert len(set(claims) - set(main)) == 21 + 2 * 3
 
 
 def test_a_grid_runs_with_the_update_asked_for():
@@ -47,6 +50,8 @@ def test_a_grid_runs_with_the_update_asked_for():
     assert {s.run_id for s in compiled}.isdisjoint(s.run_id for s in default)
     assert compiled[0].run_id == default[0].run_id + "-upd-compiled"
     assert "--set" in compiled[0].cli_args() and "sac.update=compiled" in compiled[0].cli_args()
+    gru = [s for s in grid("claims", "compiled") if s.method == "gru-sac"]  # autograd only
+    assert gru and all(s.config("runs").sac.update == "autograd" and not s.overrides for s in gru)
 
 
 def write_run(root: Path, method: str, level: str, seed: int, returns, collisions=None,

@@ -81,7 +81,8 @@ def test_stock_highway_env_trains_exactly_like_the_accelerated_one(tmp_path):
     assert records(tmp_path / "a", env__accelerated=False) == records(tmp_path / "b")
 
 
-@pytest.mark.parametrize("method", ["sac", "gsac", "fixed", "linear", "threshold", "bagsac-state"])
+@pytest.mark.parametrize("method", ["sac", "gsac", "fixed", "linear", "threshold", "bagsac-state",
+                                    "bagsac-row", "gru-sac"])
 def test_every_method_trains(method, tmp_path):
     cfg = small_config(method, tmp_path, steps=220)
     summary = run(cfg)
