@@ -72,6 +72,8 @@ class RunSummary:
     dropped_payloads: dict | None = _doc("payloads the learner dropped, by reason (cluster)")
     over_share: dict | None = _doc("rows refused per actor beyond its share (cluster)")
     surplus_transitions: int | None = _doc("transitions that arrived after the run's last step (cluster)")
+    replay_streams: list | None = _doc("rows of each env's stream in the sequence replay: actor i's env e "
+                                       "at i x envs_per_actor + e (recurrent methods, cluster)")
     run_dir: str | None = _doc("the run directory")
     cpu: dict | None = _doc("CPU seconds and share of each process while training (make up)")
     placement: dict | None = _doc("the CPU placement chosen and its probes (make up)")

@@ -29,7 +29,7 @@ import torch
 
 from common.run import builder
 from common.run import checkpoint
-from common.run.summary import RunSummary
+from common.run.summary import UNSET, RunSummary
 from common.run.throughput import Throughput
 from common.run.acting import ActingPolicy
 from common.bus.session import AliveSet
@@ -594,7 +594,9 @@ class LearnerService:
             learner_waits_s={k: round(self.waits[k], 2) for k in WAIT_REASONS},
             learner_cpu_ms_per_update=self._cpu_per_update(),
             dropped_payloads=dict(ctx.node.drops.counts), over_share=dict(self.intake.over_share),
-            surplus_transitions=self.surplus, run_dir=str(ctx.run_dir))
+            surplus_transitions=self.surplus, run_dir=str(ctx.run_dir),
+            replay_streams=([ring.size for ring in self.replay.streams]
+                            if ctx.cfg.recurrent.enabled else UNSET))
         self.metrics.write("summary", self.env_steps, **summary.to_dict())
         summary.write(ctx.run_dir)
         if stopped:
