@@ -5,7 +5,8 @@
    actor's CPU per env step, the env against its own path (bench/actor_path.py); `eval`: the CPU of
    one evaluation, episodes one at a time against batched (bench/evaluation.py);
 2. `update`: the isolated GSAC update rate of every update path, beside its compute bound
-   (bench/update.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
+   (bench/update.py); `variants`: what per-row guidance adds to an update (scoring the
+   minibatch) and GRU-SAC's update beside SAC's; `checkpoint`: writing and reading a checkpoint of a 50K replay;
    `replay`: a minibatch out of a full 50K replay, whole-row store against column arrays
    (bench/replay.py);
 3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation,
@@ -83,7 +84,12 @@ def bench_update(args: argparse.Namespace) -> dict:
         print(f"  update {method:7s} {paths}; compute bound {1e3 / r['compute_bound_ms']:6.1f}/s "
               f"({r['sgemm_gflop_per_s']:.0f} GFLOP/s sgemm), compiled at "
               f"{r['paths']['compiled']['compute_bound_fraction']:.0%} of it", flush=True)
-    rows["per_row"] = r = update.measure_per_row(batch=256)
+    return rows
+
+
+def bench_variants(args: argparse.Namespace) -> dict:
+    rows = {"per_row": update.measure_per_row(batch=256)}
+    r = rows["per_row"]
     print(f"  per-row guidance: scoring a minibatch {r['row_lambdas_ms']:.2f} ms, compiled update "
           f"{r['update_per_row_ms']:.2f} ms with a lambda per row against {r['update_single_ms']:.2f}"
           f" ms with one: +{r['added_fraction']:.0%} per update", flush=True)
@@ -183,7 +189,8 @@ def main() -> None:
     args = parser.parse_args()
     OUT.mkdir(exist_ok=True)
     shutil.rmtree(OUT / "runs", ignore_errors=True)  # every bench run starts its runs afresh
-    sections = {"sim": bench_sim, "actor": bench_actor, "eval": bench_eval, "update": bench_update, "checkpoint": bench_checkpoint,
+    sections = {"sim": bench_sim, "actor": bench_actor, "eval": bench_eval, "update": bench_update,
+                "variants": bench_variants, "checkpoint": bench_checkpoint,
                 "replay": bench_replay, "throughput": bench_throughput}
     chosen = [s.strip() for s in args.only.split(",")]
     unknown = set(chosen) - set(sections)
