@@ -36,7 +36,7 @@ import numpy as np
 from common.config import RunConfig, preset
 from common.env.spec import dims as env_dims
 from experiments import paper
-from experiments.grids import ALL_METHODS, PAPER_LEVELS, PAPER_SEEDS
+from experiments.grids import ALL_METHODS, CLAIMS_METHODS, PAPER_LEVELS, PAPER_SEEDS
 from experiments.runs import LAST_N, LambdaActivity, Run, scan
 from experiments.stats import cell_stats, ranking_note
 
@@ -120,6 +120,19 @@ class Index:
         for group in self.groups.values():
             group.sort(key=lambda r: seed_order(r.seed))
 
+    @property
+    def methods(self) -> list[str]:
+        """The paper's methods and this project's, then those of the claims grid that ran."""
+        extra = [m for m in CLAIMS_METHODS if m not in ALL_METHODS
+                 and any(key[0] == m for key in self.groups)]
+        return list(ALL_METHODS) + extra
+
+    @property
+    def levels(self) -> list[str]:
+        """The paper's levels, then blackout where it ran."""
+        ran = {key[1] for key in self.groups}
+        return list(PAPER_LEVELS) + [lv for lv in ("blackout",) if lv in ran]
+
     def get(self, method: str, level: str, variant: tuple = ()) -> list[Run]:
         runs = self.groups.get((method, level, tuple(variant)), [])
         self.used.update(r.run_id for r in runs)
@@ -199,6 +212,28 @@ def intervals_table(ix: Index, methods, level: str) -> Table:
                  ["method", "seeds", "mean", "CV", "worst seed", "95% CI of the mean", "IQM"],
                  rows, "CI: percentile bootstrap over seeds (10,000 resamples); IQM: the mean of "
                  "the middle half of seeds. " + ranking_note(cells))
+
+
+def spells_cell(runs: list[Run], kind: str) -> str:
+    """Reward per step and crashes per evaluation inside (`blind`) or outside (`clear`) blind
+    spells over the last evaluations, mean over seeds; share of steps in them."""
+    rows = [e["spells"] for r in runs for e in r.evals[-LAST_N:] if e.get("spells")]
+    if not rows:
+        return NA
+    steps = sum(s[f"{kind}_steps"] for s in rows)
+    total = sum(s["blind_steps"] + s["clear_steps"] for s in rows)
+    reward = sum(s[f"{kind}_reward_per_step"] * s[f"{kind}_steps"] for s in rows) / max(steps, 1)
+    crashes = float(np.mean([s[f"{kind}_crashes"] for s in rows]))
+    return f"{reward:.3f}/step, {crashes:.2f} crashes, {100 * steps / max(total, 1):.0f}% of steps"
+
+
+def spells_table(ix: Index, methods) -> Table:
+    rows = [[m, spells_cell(ix.get(m, "blackout"), "blind"), spells_cell(ix.get(m, "blackout"), "clear")]
+            for m in methods if ix.get(m, "blackout")]
+    return Table("Blind spells (blackout): inside and outside them (last-5 evals)",
+                 ["method", "in blind spells", "in clear spells"], rows,
+                 "Reward per step pooled over every evaluation step; crashes per evaluation of "
+                 "5 episodes. The paper has no such POMDP.")
 
 
 def post_warmup_u(runs: list[Run]) -> float | None:
@@ -430,7 +465,7 @@ def _wall(runs: list[Run]) -> float | None:
 
 def tables_for(ix: Index) -> list[Table]:
     """Every table of one setting, each naming the runs it came from."""
-    levels, methods = list(PAPER_LEVELS), list(ALL_METHODS)
+    levels, methods = ix.levels, ix.methods
     builders: list[Callable[[], Table]] = [
         lambda: main_table(ix, methods, levels),
         *[lambda lv=lv: multiseed_table(ix, methods, lv) for lv in levels],
@@ -443,6 +478,7 @@ def tables_for(ix: Index) -> list[Table]:
                                 "The paper gives no speed or jerk (its collision rates are "
                                 "above)."),
         *ablation_builders(ix),
+        *([lambda: spells_table(ix, methods)] if "blackout" in levels else []),
     ]
     tables = []
     ix.take_used()
@@ -461,7 +497,7 @@ Series = list[tuple[str, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] |
 
 def learning_curves(ix: Index, level: str) -> Series:
     series = []
-    for m in ALL_METHODS:
+    for m in ix.methods:
         runs = ix.get(m, level)
         if not runs:
             continue
@@ -512,8 +548,9 @@ def collision_bars(ix: Index, levels, title: str, episodes: int):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    methods = ix.methods
     per_level = {lv: {m: [100 * float(np.mean(r.last("collision_rate"))) for r in ix.get(m, lv)
-                          if r.last("collision_rate")] for m in ALL_METHODS} for lv in levels}
+                          if r.last("collision_rate")] for m in methods} for lv in levels}
     per_level = {lv: {m: v for m, v in cells.items() if v} for lv, cells in per_level.items()}
     per_level = {lv: cells for lv, cells in per_level.items() if cells}
     if not per_level:
@@ -522,15 +559,48 @@ def collision_bars(ix: Index, levels, title: str, episodes: int):
     fig.suptitle(title)
     width = 0.8 / len(per_level)
     for k, (lv, cells) in enumerate(per_level.items()):
-        xs = [ALL_METHODS.index(m) + (k - (len(per_level) - 1) / 2) * width for m in cells]
+        xs = [methods.index(m) + (k - (len(per_level) - 1) / 2) * width for m in cells]
         bars = ax.bar(xs, [np.mean(v) for v in cells.values()], width, label=lv, alpha=0.7)
         for x, v in zip(xs, cells.values()):
             ax.plot([x] * len(v), v, "o", ms=3, color=bars.patches[0].get_facecolor(), mec="black", mew=0.4)
-    ax.set_xticks(range(len(ALL_METHODS)), ALL_METHODS)
+    ax.set_xticks(range(len(methods)), methods, rotation=20)
     ax.set_xlabel("method")
     ax.set_ylabel(f"collision rate (% of {episodes} episodes, last {LAST_N} evals)")
     ax.legend(title="POMDP level", fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15),
               ncol=len(per_level), frameon=False)
+    return fig
+
+
+def onset_figure(ix: Index, title: str):
+    """lambda_t and log10 u_t at each offset from a blind spell's onset (blackout runs with an
+    ensemble): per method the mean over seeds of each run's mean over its onsets, the band its
+    seeds' range; None without such runs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    per_method = {m: [r for r in ix.get(m, "blackout") if r.onsets.get("onsets")] for m in ix.methods}
+    per_method = {m: runs for m, runs in per_method.items() if runs}
+    if not per_method:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), squeeze=False, layout="constrained")
+    fig.suptitle(title)
+    for ax, (series, ylabel) in zip(axes[0], (("lambda", "lambda_t (weight, unitless)"),
+                                               ("log10_u", "log10 u_t (u in obs units²)"))):
+        for m, runs in per_method.items():
+            x = np.asarray(runs[0].onsets["offsets"], dtype=float)
+            values = np.array([r.onsets[series] for r in runs], dtype=float)
+            line, = ax.plot(x, values.mean(axis=0), label=f"{m} ({seeds_text(len(runs))}, "
+                            f"{sum(r.onsets['onsets'] for r in runs)} onsets)")
+            if len(runs) > 1:
+                ax.fill_between(x, values.min(axis=0), values.max(axis=0), alpha=0.15,
+                                color=line.get_color())
+        ax.axvline(0.0, color="grey", lw=0.8, ls="--")
+        ax.set_xlabel("env steps from the onset of a blind spell (steps)")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2,
+                  frameon=False)
     return fig
 
 
@@ -597,6 +667,13 @@ def plot_all(ix: Index, levels, setting_name: str, episodes: int, out: Path
             plt.close(fig)
             done.append((out / f"{name}.png", drawn))
     ix.take_used()
+    fig = onset_figure(ix, f"Around the onset of a blind spell, after the warmup: mean over onsets, "
+                           f"then over seeds\n{setting_name}")
+    drawn = ix.take_used()
+    if fig is not None:
+        fig.savefig(out / "onsets.png", dpi=110)
+        plt.close(fig)
+        done.append((out / "onsets.png", drawn))
     fig = collision_bars(ix, levels, f"Eval collision rate, mean over seeds and each seed\n"
                                      f"{setting_name}", episodes)
     drawn = ix.take_used()
@@ -644,7 +721,7 @@ def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False,
             slug = "".join(c if c.isalnum() else "_" for c in table.title.lower()).strip("_")[:60]
             table.write_csv(setting_dir / f"{i:02d}_{slug}.csv")
         if plots:
-            for path, drawn in plot_all(ix, PAPER_LEVELS, name, episodes, setting_dir):
+            for path, drawn in plot_all(ix, ix.levels, name, episodes, setting_dir):
                 parts.append(f"![{path.stem}]({path.relative_to(out)})\n\n"
                              f"Runs ({len(drawn)}): {', '.join(drawn)}\n")
     text = "\n".join(parts)

@@ -26,6 +26,7 @@ LAST_N = 5
 ACTIVE_MARGIN = 0.01  # lambda_t counts as active above lambda_min + this
 TRACE_COLUMNS = ("env_step", "lambda", "u", "u_lo", "u_hi")
 META, EVALS, TRACE = "meta.json", "evals.jsonl", "trace.csv"
+ONSETS = "onsets.json"  # common.run.onsets, written by the ensemble (or serial trainer)
 # fields that never make a run a variant of its method
 NOT_A_VARIANT = {"run_id", "method", "runs_dir", "pomdp.level", "env.env_id", "train.seed",
                  "train.total_steps", "train.progress_every", "train.torch_threads",
@@ -72,6 +73,7 @@ class Run:
     made: float  # when the run started (its config file's mtime)
     summary: dict[str, Any] = field(default_factory=dict)  # summary.json, {} while unfinished
     ignored: tuple[str, ...] = ()  # config fields of an older version, no longer known: ignored
+    onsets: dict[str, Any] = field(default_factory=dict)  # onsets.json (blind spells), {} if none
 
     @property
     def method(self) -> str:
@@ -196,6 +198,7 @@ def load_run(run_dir: Path) -> Run:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise UnreadableRun(f"{type(exc).__name__}: {exc}") from None
     run.ignored = tuple(ignored)
+    run.onsets = _read_json(run_dir / ONSETS)
     return run
 
 

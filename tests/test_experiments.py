@@ -56,9 +56,11 @@ def test_a_grid_runs_with_the_update_asked_for():
 
 def write_run(root: Path, method: str, level: str, seed: int, returns, collisions=None,
               lambdas=None, steps=15_000, finished=True, overrides=(), train_seconds=None,
-              log_every=None, status=None, us=None, calibration=(0.05, 0.5)) -> Path:
+              log_every=None, status=None, us=None, calibration=(0.05, 0.5), spells=None,
+              onsets=None) -> Path:
     """A synthetic run directory: serial, or cluster-style (a step record every `log_every`
-    env steps, no serial.rrd) when `log_every` is given; `us` are the steps' u_t."""
+    env steps, no serial.rrd) when `log_every` is given; `us` are the steps' u_t; `spells`
+    every eval's, `onsets` the run's onsets.json."""
     cfg = preset(method, level, "highway-v0", seed, steps)
     for dotted, value in overrides:
         set_field(cfg, dotted, value)
@@ -78,7 +80,10 @@ def write_run(root: Path, method: str, level: str, seed: int, returns, collision
     for i, ret in enumerate(returns):
         lines.append({"kind": "eval", "env_step": 1500 * (i + 1), "wall": 0, "mean_return": ret,
                       "collision_rate": (collisions or [0.0] * len(returns))[i],
-                      "mean_speed": 25.0, "mean_abs_jerk": 1.0, "returns": [ret] * 5})
+                      "mean_speed": 25.0, "mean_abs_jerk": 1.0, "returns": [ret] * 5,
+                      **({"spells": spells} if spells else {})})
+    if onsets:
+        (run_dir / "onsets.json").write_text(json.dumps(onsets))
     if finished:
         summary = {"run_id": cfg.run_id, "train_seconds": train_seconds,
                    **({"status": status} if status else {})}
@@ -105,6 +110,22 @@ def test_report_tables_match_hand_computed_values(tmp_path):
     csvs = sorted((tmp_path / "out").glob("*/*.csv"))
     assert csvs and "fixed" in csvs[0].read_text()
     assert len(load_runs(tmp_path)) == 4
+
+
+def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
+    spells = {"blind_steps": 100, "blind_reward_per_step": 0.4, "blind_mean_speed": 20.0,
+              "blind_crashes": 1, "clear_steps": 300, "clear_reward_per_step": 0.8,
+              "clear_mean_speed": 25.0, "clear_crashes": 0}
+    onsets = {"offsets": [-1, 0, 1], "lambda": [0.1, 0.3, 0.4], "log10_u": [-2.0, -1.0, -1.5],
+              "onsets": 12}
+    for seed in (42, 123):
+        write_run(tmp_path, "bagsac", "blackout", seed, [50.0] * 5, spells=spells, onsets=onsets)
+    write_run(tmp_path, "gru-sac", "severe", 42, [70.0] * 5)
+    text = report(tmp_path, tmp_path / "o")
+    assert "| bagsac | 0.400/step, 1.00 crashes, 25% of steps | 0.800/step, 0.00 crashes, 75% of steps |" in text
+    assert "Intervals (blackout" in text and "| gru-sac | 1 | 70.0 |" in text  # a claims method
+    assert "![onsets]" in text and "Runs (2): bagsac-blackout-s123, bagsac-blackout-s42" in text
+    assert (tmp_path / "o" / "highway-v0-15000-ev1500x5" / "onsets.png").stat().st_size > 0
 
 
 def test_ensemble_ablation_rows_with_params_and_relative_time(tmp_path):

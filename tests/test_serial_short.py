@@ -1,6 +1,7 @@
 """Short serial runs (fast): updates_per_step other than 1, the evaluation steps and the
 version each scored, that the seed changes the run, and per-row guidance's lambda_i."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -73,3 +74,13 @@ def test_per_row_guidance_gives_each_sampled_row_eq5_of_its_disagreement_now(tmp
                                    rtol=1e-6)
     assert len({float(v) for v in calibrated[-1][0]}) > 1  # the rows differ
 
+
+
+def test_a_blackout_run_writes_lambda_and_u_around_the_onsets(tmp_path):
+    cfg = small_config("bagsac", tmp_path, steps=400, pomdp__level="blackout",
+                       pomdp__occlusion_mode="blackout", guidance__warmup_steps=100,
+                       env__highway_config={"duration": 20})
+    summary = SerialTrainer(cfg, quiet=True).run()
+    onsets = json.loads((Path(summary["run_dir"]) / "onsets.json").read_text())
+    assert onsets["offsets"] == list(range(-10, 31)) and onsets["onsets"] >= 1
+    assert all(0.01 <= v <= 0.5 for v in onsets["lambda"])

@@ -140,6 +140,7 @@ class EnvLoop:
 
     def __init__(self, env: PomdpEnv, policy: ActingPolicy, cfg: RunConfig):
         self.env, self.policy, self.guided = env, policy, cfg.sac.guided
+        self.blackout = cfg.pomdp.occlusion_mode == "blackout"
         self.tracker = episode_tracker(env, cfg)
         self.steps = 0
         self._new_episode(first=True)
@@ -194,6 +195,7 @@ class EnvLoop:
             action = actions[0]
         else:
             action = self.policy.act(self.history, self.state if use_guiding else None)
+        blind = self.env.obs_model.blind  # whether o_t, the newest row of h_t, is blind
         out = self.env.step(action)
         transition: dict[str, np.ndarray | float] = {
             "history": self.history, "action": action.astype(np.float32), "reward": out.reward,
@@ -201,6 +203,8 @@ class EnvLoop:
         }
         if self.guided:
             transition.update(state=self.state, next_state=out.state)
+        if self.blackout:
+            transition["blind"] = float(blind)
         if self.policy.recurrent:
             transition.update(prev_action=self.prev_action, prev_reward=self.prev_reward,
                               first=float(not self.episode_actions))

@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from common.run.acting import ActingPolicy
+from common.run.onsets import OnsetProfile
 from common.config import RunConfig
 from common.algo.ensemble import DisagreementEnsemble, forward_models
 from common.algo.gsac import GSACLearner
@@ -95,6 +96,14 @@ def ensemble_modules(cfg: RunConfig) -> dict[str, nn.Module]:
     """The ensemble's forward models as its weights message names them (at their initial
     weights): what a learner under per-row guidance scores its minibatch rows with."""
     return {"ensemble": forward_models(cfg, cfg.train.seed + ENSEMBLE_OFFSET)}
+
+
+def make_onset_profile(cfg: RunConfig) -> OnsetProfile | None:
+    """lambda_t and u_t around blind-spell onsets, for a run with blind spells and an
+    ensemble; else None."""
+    if cfg.pomdp.occlusion_mode != "blackout" or not cfg.ensemble.enabled:
+        return None
+    return OnsetProfile()
 
 
 def make_schedule(cfg: RunConfig) -> Schedule:

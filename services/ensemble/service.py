@@ -59,7 +59,7 @@ def lost_rows(learner_steps: int, env_step: int, max_lambda_lag: int, quiet_s: f
 
 
 # What an ensemble checkpoint holds
-CHECKPOINTED = checkpoint.Declared(components=("ensemble", "schedule"),
+CHECKPOINTED = checkpoint.Declared(components=("ensemble", "schedule", "onsets"),
                                    values=("env_step", "warmup_origin", "last"), counters=("seen",))
 
 
@@ -78,6 +78,7 @@ class EnsembleService:
         builder.seed_process(cfg.train.seed, cfg.train.torch_threads)
         self.ensemble = builder.make_ensemble(cfg)
         self.schedule = builder.make_schedule(cfg)
+        self.onsets = builder.make_onset_profile(cfg)  # blind spells: u_t, lambda_t at onsets
         saved = ctx.saved_state()
         if saved:
             self._restore(saved)
@@ -100,13 +101,16 @@ class EnsembleService:
         return {"env_steps": self.env_step, "updates": self.ensemble.updates,
                 "over_share": dict(self.intake.over_share), **self.last}
 
-    def _score(self, arrays: dict[str, Any]) -> None:
+    def _score(self, arrays: dict[str, Any], sender: str) -> None:
         ctx, cfg = self.ctx, self.ctx.cfg
         u_batch = self.ensemble.observe(arrays)
         logged: list[tuple[int, dict[str, float]]] = []
         # the surplus of the run is not scored; the last lambda still goes out
-        for _, u, lam in score_rows(u_batch, self.env_step, cfg.train.total_steps,
-                                    self.warmup_origin, self.schedule):
+        for row, (t, u, lam) in enumerate(score_rows(u_batch, self.env_step, cfg.train.total_steps,
+                                                     self.warmup_origin, self.schedule)):
+            if self.onsets is not None:
+                self.onsets.add(f"{sender}/{arrays['env_index'][row]}", bool(arrays["blind"][row]),
+                                u, lam, counted=t - self.warmup_origin >= cfg.guidance.warmup_steps)
             calib = self.schedule.calibration()
             self.ensemble.train_step()
             logged.append((self.env_step, guidance_entities(lam, u, calib)))
@@ -236,7 +240,7 @@ class EnsembleService:
                         continue
                     self._account(msg)
                     if arrays is not None:
-                        self._score(arrays)
+                        self._score(arrays, msg.origin)
                 if not messages:
                     self._read_progress()
                     self._skip_lost_transitions()
@@ -245,6 +249,8 @@ class EnsembleService:
                     else:
                         time.sleep(0.002)
         finally:
+            if self.onsets is not None:
+                self.onsets.write(ctx.run_dir)
             ctx.close()
 
     def _idle(self, notice: float, what: str) -> float:

@@ -31,7 +31,8 @@ from common.telemetry.recorder import Telemetry, eval_entities, guidance_entitie
 
 
 # What a serial checkpoint holds, besides what _checkpoint derives
-CHECKPOINTED = checkpoint.Declared(components=("learner", "replay", "ensemble", "schedule", "loop"),
+CHECKPOINTED = checkpoint.Declared(components=("learner", "replay", "ensemble", "schedule", "loop",
+                                               "onsets"),
                                    values=("t", "episodes", "eval_seconds"))
 
 
@@ -59,6 +60,7 @@ class SerialTrainer:
         self.replay = builder.make_replay(cfg)
         self.ensemble = builder.make_ensemble(cfg)
         self.schedule = builder.make_schedule(cfg)
+        self.onsets = builder.make_onset_profile(cfg)
         self.rate = UpdateRatio.of(cfg)
         self.t = self.episodes = 0
         self.last_episode: EpisodeStats | None = None
@@ -101,6 +103,9 @@ class SerialTrainer:
         self.replay.add(transition)
         u = self._disagreement(transition)
         lam = self.schedule(t, u)
+        if self.onsets is not None and u is not None:
+            self.onsets.add("env-0", bool(transition["blind"]), u, lam,
+                            counted=t >= cfg.guidance.warmup_steps)
 
         step_losses: Mapping[str, float] = {}
         row_lambdas = None
@@ -184,6 +189,8 @@ class SerialTrainer:
             checkpoint_seconds=max(self.checkpoint_seconds, default=None),
             run_dir=str(self.run_dir))
         self.metrics.write("summary", steps, **summary.to_dict())
+        if self.onsets is not None:
+            self.onsets.write(self.run_dir)
         try:
             self.close()
         finally:
