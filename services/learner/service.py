@@ -49,6 +49,7 @@ IDLE_SLEEP_S = 0.002
 WAIT_REASONS = ("data", "lambda", "boundary")
 FINAL_EVAL_TIMEOUT_S = 900.0
 EVAL_ACTOR = "actor-eval"  # the eval actor's name on the bus (service actor, instance eval)
+LATEST_MODELS = 2  # ring size of the ensemble models' inbox (per-row guidance): the newest counts
 
 
 Batch = dict[str, np.ndarray]
@@ -204,7 +205,7 @@ class LearnerService:
                                           senders=actor_names(cfg))
         self.lambdas = ctx.node.inbox(keys.lam, schemas.lam, capacity)
         self.ensemble_weights = (ctx.node.inbox(keys.ensemble_weights, schemas.ensemble_weights,
-                                                capacity, latest_only=True)
+                                                LATEST_MODELS, latest_only=True)
                                  if self.scorer is not None else None)
         self.episodes = ctx.node.inbox(keys.all_episodes, schemas.episode, capacity,
                                        senders=actor_names(cfg))
