@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import rerun as rr
 
+from common.config import preset
 from common.telemetry import blueprint as layout
 from common.telemetry import recorder as telemetry
 from common.telemetry.recorder import Telemetry, guidance_entities
@@ -79,6 +80,8 @@ def test_the_text_panel_and_the_static_series(cfg, tmp_path):
     for needle in ("**method** bagsac", "**POMDP level** mild", "**K** = 3", "**N**: N = 5",
                    f"**W** = {g.warmup_steps}", "Eq. 4", "Eq. 5", "clip((u_t - u_lo)/(u_hi - u_lo), 0, 1)"):
         assert needle in text
+    assert "GRU" not in text
+    assert "separate GRUs of 128 in the actor and the critic" in layout.about_text(preset("gru-sac"))
     series = read_rrd_scalars(tel.path)
     assert series["/guidance/lambda_min"][0].tolist() == [0, STEPS]
     assert series["/guidance/lambda_max"][1].tolist() == [g.lambda_max, g.lambda_max]

@@ -149,6 +149,14 @@ def blind_spells(pomdp) -> str:
             f"{pomdp.blind_occlusion_prob:g}, noise sigma {pomdp.blind_noise_std:g}")
 
 
+def memory(cfg: RunConfig) -> str:
+    """What carries memory besides h_t: GRU-SAC's recurrent actor and critic, or nothing."""
+    rec = cfg.recurrent
+    return (f", and separate GRUs of {rec.gru_size} in the actor and the critic over "
+            f"(o_t, a_t-1, r_t-1), trained on {rec.sequence_length}-step subsequences"
+            if rec.enabled else "")
+
+
 def about_text(cfg: RunConfig) -> str:
     """Markdown for the text panel: what lambda_t and u_t are, and this run's config."""
     g, tr = cfg.guidance, cfg.train
@@ -162,7 +170,7 @@ def about_text(cfg: RunConfig) -> str:
 occlusion p {cfg.pomdp.p_occlude:g}, {cfg.pomdp.occlusion_mode}{blind_spells(cfg.pomdp)}) · **env** {cfg.env.env_id}
 · **seed** {tr.seed} · **steps** {tr.total_steps}
 
-**K** = {cfg.pomdp.history_length} observations in h_t · **N**: {ensemble} ·
+**K** = {cfg.pomdp.history_length} observations in h_t{memory(cfg)} · **N**: {ensemble} ·
 **W** = {g.warmup_steps} warmup steps · eval every {tr.eval_every} steps over {tr.eval_episodes} episodes
 
 ## u_t, the ensemble disagreement (paper Eq. 4)
