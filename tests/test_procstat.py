@@ -1,5 +1,7 @@
-"""CPU accounting from /proc: a busy process shows about one core, a sleeping one about none."""
+"""CPU accounting and process state from /proc: a busy process shows about one core, a sleeping
+one about none; a stopped one is seen as stopped."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -7,7 +9,7 @@ import time
 
 import pytest
 
-from common.run.procstat import CpuWindow, cpu_seconds
+from common.run.procstat import CpuWindow, cpu_seconds, stopped
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 
@@ -49,3 +51,21 @@ def test_window_shares_tell_a_busy_process_from_a_sleeping_one():
     assert shares["idle"] < 0.05
     assert report["total_share"] == pytest.approx(shares["busy"] + shares["idle"], abs=2e-3)
     assert 1.4 < report["window_s"] < 2.5
+
+
+def test_a_stopped_process_is_seen_as_stopped():
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        assert not stopped(child.pid)
+        os.kill(child.pid, signal.SIGSTOP)
+        deadline = time.monotonic() + 5
+        while not stopped(child.pid) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert stopped(child.pid)
+        os.kill(child.pid, signal.SIGCONT)
+        time.sleep(0.05)
+        assert not stopped(child.pid)
+    finally:
+        child.kill()
+        child.wait()
+    assert not stopped(child.pid)  # gone

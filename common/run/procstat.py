@@ -1,4 +1,5 @@
-"""CPU time of processes from /proc (Linux), for the per-process CPU shares of a cluster run."""
+"""CPU time and state of processes from /proc (Linux): the per-process CPU shares of a
+cluster run, and whether a process is stopped (SIGSTOP) and so cannot act on a stop."""
 
 from __future__ import annotations
 
@@ -9,16 +10,29 @@ from dataclasses import dataclass, field
 _TICKS_PER_S = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
-def cpu_seconds(pid: int) -> float | None:
-    """User + system CPU seconds of every thread of `pid`; None if it is gone (or not Linux)."""
+def _stat_fields(pid: int) -> list[str] | None:
+    """The fields of /proc/<pid>/stat from field 3 on; None if it is gone (or not Linux)."""
     try:
         stat = open(f"/proc/{pid}/stat").read()
     except OSError:
         return None
     # the command name (field 2) may hold spaces: the fields we need follow its closing ')'
-    fields = stat[stat.rindex(")") + 2:].split()
+    return stat[stat.rindex(")") + 2:].split()
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of every thread of `pid`; None if it is gone (or not Linux)."""
+    fields = _stat_fields(pid)
+    if fields is None:
+        return None
     utime, stime = int(fields[11]), int(fields[12])  # fields 14 and 15 of proc(5)
     return (utime + stime) / _TICKS_PER_S
+
+
+def stopped(pid: int) -> bool:
+    """Whether `pid` is stopped by a signal (state T): it acts on nothing until continued."""
+    fields = _stat_fields(pid)
+    return fields is not None and fields[0] == "T"
 
 
 def usable_cpus() -> int:

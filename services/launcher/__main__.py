@@ -21,6 +21,7 @@ from typing import Any
 
 import zenoh
 
+from common.run import procstat
 from common.run import rundir
 from common.run import summary as run_summary
 from common.run.summary import RunSummary
@@ -254,6 +255,9 @@ def stop_processes(session: zenoh.Session | None, cfg: RunConfig,
     services = {n: p for n, p in procs.items() if n != "router"}
     if session is not None:
         send_stop(session, cfg.run_id, reason)
+    for proc in services.values():  # a stopped process would sit out the grace: let it stop
+        if proc.poll() is None and procstat.stopped(proc.pid):
+            proc.send_signal(signal.SIGCONT)
     wait_all(services.values(), STOP_GRACE_S)
     for proc in list(services.values()) + [p for n, p in procs.items() if n == "router"]:
         if proc.poll() is None:
