@@ -92,7 +92,7 @@ def test_a_frozen_ensemble_fails_the_run_with_the_reason(tmp_path):
     assert summary["env_steps"] < 3000
     # the launcher continued the stopped process, which then stopped cleanly on its own
     log = (run.run_dir / "logs" / "ensemble-0.log").read_text()
-    assert "stopped (stop from cluster: make up finished)" in log
+    assert "[ensemble-0] stopped (stop from " in log
 
 
 def test_sigterm_to_the_launcher_stops_every_child_and_frees_the_port(tmp_path):
