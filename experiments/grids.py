@@ -103,7 +103,9 @@ def _grids() -> dict[str, list[RunSpec]]:
                                     [[], [("pomdp.occlusion_mode", "markov"),
                                           ("pomdp.mean_burst_length", 5.0)]]),
         # Does adaptive guidance win where uncertainty shifts abruptly, per row, or against a GRU?
-        "claims": cross(CLAIMS_METHODS, ("blackout", "severe"), PAPER_SEEDS),
+        # ... and sac with the guided methods' K = 3 window: GRU-SAC's memory against a window
+        "claims": cross(CLAIMS_METHODS, ("blackout", "severe"), PAPER_SEEDS)
+        + cross(("sac",), ("blackout", "severe"), PAPER_SEEDS, [[("pomdp.history_length", 3)]]),
         # The paper's "raw (unnormalized) kinematics features" read as `normalize: false`.
         "normalize": cross(("bagsac", "bagsac-state"), severe, (42,), [[("env.normalize", False)]]),
         # obs vs state ensemble target, every level (the paper's proposed fix)

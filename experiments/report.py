@@ -227,6 +227,24 @@ def spells_cell(runs: list[Run], kind: str) -> str:
     return f"{reward:.3f}/step, {crashes:.2f} crashes, {100 * steps / max(total, 1):.0f}% of steps"
 
 
+def memory_table(ix: Index, levels) -> Table:
+    """No teacher, three memories: o_t alone (sac), a window of K = 3 observations (sac, K=3)
+    and GRU-SAC's recurrent state; mean and 95% interval over seeds per level."""
+    kinds = (("sac, o_t only (K=1)", "sac", ()), ("sac, K=3 window", "sac", (("pomdp.history_length", 3),)),
+             ("gru-sac, GRU state", "gru-sac", ()))
+    rows = []
+    for label, method, variant in kinds:
+        cells = []
+        for lv in levels:
+            c = cell_stats([r.score for r in ix.get(method, lv, variant)])
+            cells.append(NA if c is None else f"{c.mean:.1f}" + (
+                "" if c.low is None else f" [{c.low:.1f}, {c.high:.1f}]") + f" ({seeds_text(c.n)})")
+        rows.append([label] + cells)
+    return Table("Memory without a teacher: o_t, a K=3 window, a GRU (last-5 eval average)",
+                 ["memory", *levels], rows, "Mean over seeds [95% bootstrap interval]; "
+                 "overlapping intervals are not a ranking.")
+
+
 def spells_table(ix: Index, methods) -> Table:
     rows = [[m, spells_cell(ix.get(m, "blackout"), "blind"), spells_cell(ix.get(m, "blackout"), "clear")]
             for m in methods if ix.get(m, "blackout")]
@@ -479,6 +497,8 @@ def tables_for(ix: Index) -> list[Table]:
                                 "above)."),
         *ablation_builders(ix),
         *([lambda: spells_table(ix, methods)] if "blackout" in levels else []),
+        *([lambda: memory_table(ix, [lv for lv in ("blackout", "severe") if lv in levels])]
+          if "gru-sac" in methods else []),
     ]
     tables = []
     ix.take_used()

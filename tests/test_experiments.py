@@ -36,9 +36,9 @@ def test_grids_hold_the_paper_protocol():
             for s in grid("ablation-lambda-max")} == {0.1, 0.25, 0.5, 1.0}
     markov = [s for s in grid("ablation-occlusion") if s.overrides]
     assert markov and all(dict(s.overrides)["pomdp.occlusion_mode"] == "markov" for s in markov)
-    claims = grid("claims")  # 7 methods x (blackout, severe) x 3 seeds; severe shares main's
-    assert len(claims) == 42 and {s.level for s in claims} == {"blackout", "severe"}
-    assert len(set(claims) - set(main)) == 21 + 2 * 3
+    claims = grid("claims")  # 7 methods and sac K=3 x (blackout, severe) x 3 seeds
+    assert len(claims) == 48 and {s.level for s in claims} == {"blackout", "severe"}
+    assert len(set(claims) - set(main)) == 24 + 3 * 3  # severe shares main's 5 methods' runs
 
 
 def test_a_grid_runs_with_the_update_asked_for():
@@ -121,7 +121,11 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
     for seed in (42, 123):
         write_run(tmp_path, "bagsac", "blackout", seed, [50.0] * 5, spells=spells, onsets=onsets)
     write_run(tmp_path, "gru-sac", "severe", 42, [70.0] * 5)
+    for seed, score in ((42, 40.0), (123, 60.0)):
+        write_run(tmp_path, "sac", "severe", seed, [score] * 5, overrides=(("pomdp.history_length", 3),))
     text = report(tmp_path, tmp_path / "o")
+    assert "| sac, K=3 window | n/a | 50.0 [40.0, 60.0] (2 seeds) |" in text
+    assert "| gru-sac, GRU state | n/a | 70.0 (1 seed) |" in text
     assert "| bagsac | 0.400/step, 1.00 crashes, 25% of steps | 0.800/step, 0.00 crashes, 75% of steps |" in text
     assert "Intervals (blackout" in text and "| gru-sac | 1 | 70.0 |" in text  # a claims method
     assert "![onsets]" in text and "Runs (2): bagsac-blackout-s123, bagsac-blackout-s42" in text
