@@ -222,3 +222,28 @@ def test_a_resumed_env_loop_carries_on_with_the_same_hidden_state(tmp_path):
     torch.manual_seed(5)
     b, _ = second.step()
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_an_interrupted_serial_gru_sac_run_resumes_to_exactly_the_uninterrupted_records(tmp_path):
+    """The sequence replay, the learner and the env loop's hidden state through a checkpoint."""
+    from common.telemetry.metrics import read_metrics
+    from services.serial.trainer import SerialTrainer
+
+    def config(root):
+        return small_config("gru-sac", root, steps=240, train__checkpoint_every=110,
+                            train__eval_every=120, recurrent__gru_size=32,
+                            env__highway_config={"duration": 6})
+
+    def records(run_dir):
+        return [{k: v for k, v in r.items() if k != "wall"} for r in read_metrics(run_dir / "metrics.jsonl")
+                if r["kind"] != "summary"]
+
+    whole = SerialTrainer(config(tmp_path / "whole"), quiet=True)
+    whole.run()
+    cut = SerialTrainer(config(tmp_path / "cut"), quiet=True)
+    while cut.t < 170:  # past the checkpoint at 110 (mid-episode), then dropped unfinished
+        cut._step()
+    cut.close()
+    resumed = SerialTrainer(config(tmp_path / "cut"), quiet=True, resume=True)
+    resumed.run()
+    assert records(resumed.run_dir) == records(whole.run_dir)
