@@ -141,6 +141,10 @@ MUTANTS = [
     mutant("gru-terminal-bootstraps", "a crash step of GRU-SAC bootstraps", ("tests/test_gru_sac.py",),
            ("common/algo/gru_sac.py", 'losses.td_target(batch["reward"], batch["terminal"],',
             'losses.td_target(batch["reward"], 0.0 * batch["terminal"],')),
+    mutant("ensemble-ahead-of-resumed-learner", "an ensemble ahead of a resumed learner keeps "
+           "its own count", SERVICE_TESTS,
+           ("services/ensemble/service.py", "    if env_step <= learner_step:\n        return None",
+            "    if env_step >= 0:\n        return None")),
     mutant("onset-every-blind-row", "every blind row counts as a spell's onset",
            ("tests/test_onsets.py",),
            ("common/run/onsets.py", "if blind and not self.was_blind.get(env, False) and counted",

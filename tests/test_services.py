@@ -19,7 +19,7 @@ from common.env.spec import dims
 from common.bus import codec
 from services.context import load_policy_weights, run_schemas
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
-from services.ensemble.service import LOST_AFTER_S, lost_rows, missed_rows, score_rows
+from services.ensemble.service import LOST_AFTER_S, lost_rows, missed_rows, rewind, score_rows
 from services.learner.service import (FINAL_EVAL_TIMEOUT_S, insert_room, lambda_too_old,
                                       policy_lag, placement_waits, run_over, take_rows,
                                       wait_reason)
@@ -197,6 +197,16 @@ def test_the_ensemble_counts_only_the_rows_that_never_reached_it():
     assert missed_rows(late, "actor-1", 400, 8) == 400 and late["actor-1"] == 408
     # a restarted actor numbers from the learner's count, below what came here: none missed
     assert missed_rows(seen, "actor-1", 10, 8) == 0 and seen["actor-1"] == 18
+
+
+def test_an_ensemble_ahead_of_a_resumed_learner_counts_from_the_learners_step():
+    """Its checkpoint (env step 3200) is newer than the learner's (2400): the actors send the
+    rows from the learner's counts again, and lambda_t must be labelled from there."""
+    inserted = {"actor-0": 1150, "actor-1": 1250}
+    step, seen = rewind(3200, 2400, inserted)
+    assert step == 2400 and seen == inserted
+    assert missed_rows(seen, "actor-0", 1150, 8) == 0  # the actor's first batch after its restart
+    assert rewind(2400, 2400, inserted) is None and rewind(800, 2400, inserted) is None
 
 
 def test_the_ensemble_skips_rows_lost_on_the_way_only_after_a_quiet_spell():

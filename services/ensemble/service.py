@@ -47,6 +47,17 @@ def missed_rows(seen: Counter[str], sender: str, seq: int, rows: int) -> int:
     return missed
 
 
+def rewind(env_step: int, learner_step: int, inserted: dict[str, int]
+           ) -> tuple[int, Counter[str]] | None:
+    """The env-step count and per-actor rows seen to go on from when this process is ahead of
+    the learner it joins (the learner resumed from an older checkpoint than this process's,
+    and its actors send the rows from its count again); None when it is not ahead. The
+    models keep what they learned from the rows sent again: they train on them twice."""
+    if env_step <= learner_step:
+        return None
+    return learner_step, Counter(inserted)
+
+
 LOST_AFTER_S = 2.0  # silence on the transitions key after which missing rows count as lost
 
 
@@ -158,8 +169,15 @@ class EnsembleService:
             return False
         self.progress.close()
         self.learner = progress[0].scalars  # until the latest-progress inbox has a newer one
-        self.intake.known({k: v for k, v in progress[0].scalars["inserted"].items()
-                           if k in actor_names(self.ctx.cfg)})
+        inserted = {k: v for k, v in progress[0].scalars["inserted"].items()
+                    if k in actor_names(self.ctx.cfg)}
+        self.intake.known(inserted)
+        rewound = rewind(self.env_step, progress[0].scalars["env_step"], inserted)
+        if rewound is not None:
+            self.ctx.say(f"the learner resumed from env step {rewound[0]}, before this process's "
+                         f"{self.env_step}: counting from there (the actors number their rows from the "
+                         "learner's counts)")
+            self.env_step, self.seen = rewound
         self.joined = True
         return True
 
