@@ -6,7 +6,8 @@
    one evaluation, episodes one at a time against batched (bench/evaluation.py);
 2. `update`: the isolated GSAC update rate of every update path, beside its compute bound
    (bench/update.py); `variants`: what per-row guidance adds to an update (scoring the
-   minibatch) and GRU-SAC's update beside SAC's; `checkpoint`: writing and reading a checkpoint of a 50K replay;
+   minibatch) and GRU-SAC's update beside SAC's; `ensemble`: the ensemble's CPU per transition
+   against its compute bound (bench/ensemble.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
    `replay`: a minibatch out of a full 50K replay, whole-row store against column arrays
    (bench/replay.py);
 3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation,
@@ -31,7 +32,7 @@ import platform
 import shutil
 import time
 
-from bench import actor_path, checkpoint, costs, evaluation, replay, sim, throughput, update
+from bench import actor_path, checkpoint, costs, ensemble, evaluation, replay, sim, throughput, update
 from bench.throughput import OUT, Setting
 from common.config import UPDATE_MODES
 from common.run.procstat import usable_cpus
@@ -98,6 +99,15 @@ def bench_variants(args: argparse.Namespace) -> dict:
           f"steps): {r['gru_sac_ms']:.2f} ms CPU, x{r['ratio']:.1f} sac's compiled update "
           f"({r['sac_ms']:.2f} ms)", flush=True)
     return rows
+
+
+def bench_ensemble(args: argparse.Namespace) -> dict:
+    r = ensemble.measure()
+    print(f"  ensemble: {r['cpu_ms_per_transition']:.2f} ms CPU per transition (scoring and one "
+          f"training step), {r['mflop_per_transition']:.1f} MFLOP, {r['matmul_share']:.0%} in "
+          f"matmuls; its matmul shapes at {r['matmul_gflop_per_s']:.0f} GFLOP/s give a bound of "
+          f"{r['compute_bound_ms']:.2f} ms: {r['of_bound']:.0%} of it", flush=True)
+    return r
 
 
 def bench_checkpoint(args: argparse.Namespace) -> dict:
@@ -190,7 +200,7 @@ def main() -> None:
     OUT.mkdir(exist_ok=True)
     shutil.rmtree(OUT / "runs", ignore_errors=True)  # every bench run starts its runs afresh
     sections = {"sim": bench_sim, "actor": bench_actor, "eval": bench_eval, "update": bench_update,
-                "variants": bench_variants, "checkpoint": bench_checkpoint,
+                "variants": bench_variants, "ensemble": bench_ensemble, "checkpoint": bench_checkpoint,
                 "replay": bench_replay, "throughput": bench_throughput}
     chosen = [s.strip() for s in args.only.split(",")]
     unknown = set(chosen) - set(sections)
