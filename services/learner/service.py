@@ -18,7 +18,6 @@ evaluation is in.
 
 from __future__ import annotations
 
-import json
 import time
 from collections import Counter, deque
 from collections.abc import Mapping
