@@ -169,6 +169,19 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
     }
 
 
+def interleaved_cpu_ms(steps: dict[str, Callable[[], Any]], repeats: int) -> dict[str, float]:
+    """Each step warmed up (a compiled one compiles here), then blocks of each in turn for
+    `repeats` rounds: the median thread-CPU ms per call, as `<name>_ms`."""
+    for step in steps.values():
+        for _ in range(WARMUP_UPDATES):
+            step()
+    rounds: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(repeats):
+        for name, step in steps.items():
+            rounds[name].append(time_block(step, UPDATES_PER_BLOCK)[1])
+    return {f"{name}_ms": 1e3 * statistics.median(v) for name, v in rounds.items()}
+
+
 def measure_per_row(batch: int = 256, repeats: int = 15) -> dict[str, Any]:
     """What per-row guidance adds to a compiled update, one torch thread: scoring the minibatch
     with the N forward models and Eq. 5 per row (`row_lambdas_ms`), and the update with a
@@ -194,16 +207,9 @@ def measure_per_row(batch: int = 256, repeats: int = 15) -> dict[str, Any]:
             "update_single": lambda: single.update(data, LAMBDA),
             "update_per_row": lambda: per_row.update(data, rows),
         }
-        for step in steps.values():  # the compiled paths compile here
-            for _ in range(WARMUP_UPDATES):
-                step()
-        rounds: dict[str, list[float]] = {name: [] for name in steps}
-        for _ in range(repeats):
-            for name, step in steps.items():
-                rounds[name].append(time_block(step, UPDATES_PER_BLOCK)[1])
+        ms = interleaved_cpu_ms(steps, repeats)
     finally:
         torch.set_num_threads(threads)
-    ms = {f"{name}_ms": 1e3 * statistics.median(v) for name, v in rounds.items()}
     added = ms["row_lambdas_ms"] + ms["update_per_row_ms"] - ms["update_single_ms"]
     return {"batch": batch, "repeats": repeats, **ms, "added_fraction": added / ms["update_single_ms"]}
 
@@ -234,16 +240,9 @@ def measure_recurrent(batch: int = 256, repeats: int = 15) -> dict[str, Any]:
         sac = ManualGradientGSACLearner(configs["sac"], compiled=True)
         sequences, flat = sequence_batch(configs["gru-sac"], batch), fixed_batch(configs["sac"], batch)
         steps = {"gru_sac": lambda: gru.update(sequences), "sac": lambda: sac.update(flat, 0.0)}
-        for step in steps.values():
-            for _ in range(WARMUP_UPDATES):
-                step()
-        rounds: dict[str, list[float]] = {name: [] for name in steps}
-        for _ in range(repeats):
-            for name, step in steps.items():
-                rounds[name].append(time_block(step, UPDATES_PER_BLOCK)[1])
+        ms = interleaved_cpu_ms(steps, repeats)
     finally:
         torch.set_num_threads(threads)
-    ms = {f"{name}_ms": 1e3 * statistics.median(v) for name, v in rounds.items()}
     return {"batch": batch, "sequence_length": configs["gru-sac"].recurrent.sequence_length,
             "repeats": repeats, **ms, "ratio": ms["gru_sac_ms"] / ms["sac_ms"]}
 

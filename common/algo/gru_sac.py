@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from common.algo import losses
-from common.algo.gsac import METRICS, Batch, Temperature, UpdateMetrics
+from common.algo.gsac import METRICS, Batch, LearnerState, Temperature, UpdateMetrics
 from common.algo.networks import SquashedGaussianActor, TwinCritic
 from common.algo.optim import FusedAdam
 from common.config import RecurrentConfig, RunConfig
@@ -99,7 +99,7 @@ def hidden_states(encoder: RecurrentEncoder, batch: Batch) -> tuple[torch.Tensor
     return h, encoder.successors(h, batch["next_history"], batch["action"], batch["reward"])
 
 
-class GRUSACLearner:
+class GRUSACLearner(LearnerState):
     """GRU-SAC's networks and optimisers; `update(batch)` is one step on a batch of
     subsequences (columns (L, B, ·) and their `mask`), the GSACLearner interface."""
 
@@ -122,18 +122,6 @@ class GRUSACLearner:
         """Every network and temperature, the critic's target included."""
         return {"control": self.control, "critic": self.critic, "critic_target": self.critic_target,
                 "control_temp": self.control_temp}
-
-    def state_dict(self) -> dict:
-        return {"modules": {name: m.state_dict() for name, m in self.modules().items()},
-                "optimizers": {name: o.state_dict() for name, o in self.optimizers.items()},
-                "updates": self.updates}
-
-    def load_state_dict(self, state: dict) -> None:
-        for name, module in self.modules().items():
-            module.load_state_dict(state["modules"][name])
-        for name, optimizer in self.optimizers.items():
-            optimizer.load_state_dict(state["optimizers"][name])
-        self.updates = state["updates"]
 
     def policy_modules(self) -> dict[str, nn.Module]:
         return {"control": self.control}

@@ -75,7 +75,30 @@ class UpdateMetrics(Mapping[str, float]):
         return len(self._tensors)
 
 
-class GSACLearner:
+class LearnerState:
+    """A learner's checkpoint: its `modules()`, `optimizers` and update count."""
+
+    optimizers: dict[str, FusedAdam]
+    updates: int
+
+    def modules(self) -> dict[str, nn.Module]:
+        raise NotImplementedError
+
+    def state_dict(self) -> dict:
+        """Networks, targets, temperatures, optimiser moments and the update count."""
+        return {"modules": {name: m.state_dict() for name, m in self.modules().items()},
+                "optimizers": {name: o.state_dict() for name, o in self.optimizers.items()},
+                "updates": self.updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, module in self.modules().items():
+            module.load_state_dict(state["modules"][name])
+        for name, optimizer in self.optimizers.items():
+            optimizer.load_state_dict(state["optimizers"][name])
+        self.updates = state["updates"]
+
+
+class GSACLearner(LearnerState):
     """Owns the trainable networks and optimisers; `update(batch, lambda)` is one step."""
 
     def __init__(self, cfg: RunConfig):
@@ -108,19 +131,6 @@ class GSACLearner:
     def modules(self) -> dict[str, nn.Module]:
         """Every network and temperature of the learner, the critic's target included."""
         return {name: m for name, m in vars(self).items() if isinstance(m, nn.Module)}
-
-    def state_dict(self) -> dict:
-        """Networks, targets, temperatures, optimiser moments and the update count."""
-        return {"modules": {name: m.state_dict() for name, m in self.modules().items()},
-                "optimizers": {name: o.state_dict() for name, o in self.optimizers.items()},
-                "updates": self.updates}
-
-    def load_state_dict(self, state: dict) -> None:
-        for name, module in self.modules().items():
-            module.load_state_dict(state["modules"][name])
-        for name, optimizer in self.optimizers.items():
-            optimizer.load_state_dict(state["optimizers"][name])
-        self.updates = state["updates"]
 
     def update(self, batch: Batch, lam: float | torch.Tensor) -> UpdateMetrics:
         """One gradient step on every network, in the order of paper Algorithm 1, then the
