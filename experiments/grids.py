@@ -84,8 +84,10 @@ def cross(methods, levels, seeds, overrides=((),), **kw) -> list[RunSpec]:
 def _grids() -> dict[str, list[RunSpec]]:
     moderate, severe = ("moderate",), ("severe",)
     grids = {
-        # Table "main results" and the multi-seed table: every method, level and seed.
-        "main": cross(ALL_METHODS, PAPER_LEVELS, PAPER_SEEDS),
+        # Table "main results" and the multi-seed table: every method, level and seed, one
+        # level after another, so that each level's table completes before the next starts.
+        "main": [spec for level in PAPER_LEVELS
+                 for spec in cross(ALL_METHODS, (level,), PAPER_SEEDS)],
         "multiseed": cross(ALL_METHODS, severe, PAPER_SEEDS),
         "severe-5seeds": cross(ALL_METHODS, severe, PAPER_SEEDS + MORE_SEEDS),
         # The paper's ablations ran one seed; here each at the paper's three.

@@ -22,6 +22,8 @@ def test_grids_hold_the_paper_protocol():
     assert len(main) == 7 * 3 * 3 and len({s.run_id for s in main}) == len(main)
     assert {s.seed for s in main} == {42, 123, 7} and {s.steps for s in main} == {50_000}
     assert {s.env_id for s in main} == {"highway-v0"}
+    levels = [s.level for s in main]  # each level's table completes before the next starts
+    assert levels == sorted(levels, key=("mild", "moderate", "severe").index)
     cfg = main[0].config("runs")
     assert (cfg.train.eval_every, cfg.train.eval_episodes) == (1500, 5)
     for name in GRIDS:
