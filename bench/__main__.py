@@ -7,7 +7,8 @@
 2. `update`: the isolated GSAC update rate of every update path, beside its compute bound
    (bench/update.py); `variants`: what per-row guidance adds to an update (scoring the
    minibatch) and GRU-SAC's update beside SAC's; `ensemble`: the ensemble's CPU per transition
-   against its compute bound (bench/ensemble.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
+   against its compute bound (bench/ensemble.py); `neighbour`: the compiled update's CPU time
+   with the other core idle, spinning or in sgemm (bench/neighbour.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
    `replay`: a minibatch out of a full 50K replay, whole-row store against column arrays
    (bench/replay.py);
 3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation,
@@ -32,7 +33,8 @@ import platform
 import shutil
 import time
 
-from bench import actor_path, checkpoint, costs, ensemble, evaluation, replay, sim, throughput, update
+from bench import (actor_path, checkpoint, costs, ensemble, evaluation, neighbour, replay, sim,
+                   throughput, update)
 from bench.throughput import OUT, Setting
 from common.config import UPDATE_MODES
 from common.run.procstat import usable_cpus
@@ -110,6 +112,12 @@ def bench_ensemble(args: argparse.Namespace) -> dict:
     return r
 
 
+def bench_neighbour(args: argparse.Namespace) -> dict | None:
+    r = neighbour.measure()
+    print(f"  neighbour: {neighbour.describe(r)}", flush=True)
+    return r
+
+
 def bench_checkpoint(args: argparse.Namespace) -> dict:
     result = checkpoint.measure()
     print(f"  checkpoint of a {result['rows']}-row replay: {result['megabytes']:.0f} MB written in "
@@ -184,7 +192,7 @@ def bench_throughput(args: argparse.Namespace) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", default="sim,actor,eval,update,checkpoint,replay,throughput",
+    parser.add_argument("--only", default="sim,actor,eval,update,neighbour,checkpoint,replay,throughput",
                         help="comma-separated sections to run")
     parser.add_argument("--method", default="bagsac")
     parser.add_argument("--level", default="moderate")
@@ -200,7 +208,8 @@ def main() -> None:
     OUT.mkdir(exist_ok=True)
     shutil.rmtree(OUT / "runs", ignore_errors=True)  # every bench run starts its runs afresh
     sections = {"sim": bench_sim, "actor": bench_actor, "eval": bench_eval, "update": bench_update,
-                "variants": bench_variants, "ensemble": bench_ensemble, "checkpoint": bench_checkpoint,
+                "variants": bench_variants, "ensemble": bench_ensemble, "neighbour": bench_neighbour,
+                "checkpoint": bench_checkpoint,
                 "replay": bench_replay, "throughput": bench_throughput}
     chosen = [s.strip() for s in args.only.split(",")]
     unknown = set(chosen) - set(sections)

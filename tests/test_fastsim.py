@@ -298,6 +298,26 @@ def test_accelerated_and_compiled_flags_pick_the_env_class():
         assert type(compiled.road) is CompiledRoad
 
 
+def test_a_vehicle_moved_between_steps_is_read_back_once_invalidated():
+    """A step reads back only the vehicles the action set; after `road.invalidate()` it reads
+    them all, so a vehicle moved between steps moves in the compiled env as in the numpy one."""
+    require_core()
+    envs = [make_highway(EnvConfig(env_id="highway-fast-v0", compiled=c)).unwrapped
+            for c in (False, True)]
+    action = np.array([0.3, -0.1], dtype=np.float32)
+    for env in envs:
+        env.reset(seed=3)
+        env.step(action)
+        other = env.road.vehicles[1]
+        other.position = other.position + np.array([4.0, 0.0])
+        other.speed += 3.0
+        if isinstance(env.road, CompiledRoad):
+            env.road.invalidate()
+        for _ in range(3):
+            env.step(action)
+    assert road_states(envs[1].road) == road_states(envs[0].road)
+
+
 @pytest.mark.parametrize("env_id", ENVS)
 def test_raw_kinematics_match_stock_and_are_in_metres(env_id):
     """env.normalize=false (the paper's "raw" features read literally) is mirrored too."""
@@ -329,7 +349,8 @@ def compiled_scene(rng: np.random.Generator, vehicles: int, spread: float, lengt
 
 def road_states(road: Road) -> list[tuple]:
     return [(v.position.tolist(), float(v.heading), v.speed, v.crashed, v.lane_index,
-             v.target_lane_index, v.timer, None if v.impact is None else v.impact.tolist(),
+             getattr(v, "target_lane_index", None), getattr(v, "timer", None),
+             None if v.impact is None else v.impact.tolist(),
              {k: float(a) for k, a in v.action.items()}) for v in road.vehicles]
 
 

@@ -109,9 +109,10 @@ class ObservationModel:
         occluded = self.occluder.sample(p)
         obs[occluded] = 0.0
         if sigma > 0:
-            noisy = (~occluded) & (obs[:, 0] > 0.5)
-            noise = self.rng.normal(0.0, sigma, size=(int(noisy.sum()), obs.shape[1] - 1))
-            obs[noisy, 1:] += noise.astype(np.float32)
+            noisy = np.flatnonzero(obs[:, 0] > 0.5)  # occluded rows are all zero by now
+            if noisy.size:
+                noise = self.rng.normal(0.0, sigma, size=(noisy.size, obs.shape[1] - 1))
+                obs[noisy, 1:] += noise.astype(np.float32)
         return obs
 
 

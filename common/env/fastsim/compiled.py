@@ -1,9 +1,10 @@
 """The compiled simulator: FastRoad and FastKinematicObservation with their frames and
 observation run by the C++ core (core.cpp, built by `make install`).
 
-The vehicles' Python objects stay the truth between env steps. `CompiledEnvMixin._simulate`
-loads their state into the core once per env step, runs the frames there and stores the state
-back, so rewards, termination and everything else upstream reads the same objects. Contacts,
+The vehicles' Python objects hold the state between env steps, as the core stored it at the end
+of the step, so rewards, termination and everything else upstream reads the same objects.
+`CompiledEnvMixin._simulate` reads back into the core only what changed since (the vehicles
+the action set), runs the frames there and stores the state back. Contacts,
 which are rare, leave the core mid-step for upstream's own code: pairs the collision filter
 cannot prove apart go to RoadObject.handle_collisions.
 
@@ -97,8 +98,10 @@ class CompiledRoad(FastRoad):
         self._synced = False  # the core holds the vehicles' current state
         self._contacts = core.CONTACTS
 
-    def load(self) -> None:
-        """The vehicles' state into the core (their constants too, if the vehicles changed)."""
+    def load(self, changed: list | None = None) -> None:
+        """The vehicles' state into the core (their constants too, if the vehicles changed).
+        `changed`: where the core already holds every vehicle's current state (`_synced`),
+        only these vehicles are read again: the ones an action has just set."""
         vehicles = self.vehicles
         if self.objects or self.record_history:
             self.snapshot()  # raises UnsupportedScene
@@ -106,6 +109,14 @@ class CompiledRoad(FastRoad):
                                                               self._members)):
             self.core.set_vehicles(vehicles, [vehicle_kind(v) for v in vehicles])
             self._members = tuple(vehicles)
+        elif changed is not None and self._synced:
+            try:  # vehicles compare by identity; the controlled ones come first
+                rows = [vehicles.index(v) for v in changed]
+            except ValueError:  # a controlled vehicle off the road: read them all
+                rows = None
+            if rows is not None:
+                self.core.load_rows(vehicles, rows)
+                return
         self.core.load(vehicles)
         self._synced = True
 
@@ -114,6 +125,10 @@ class CompiledRoad(FastRoad):
         self.core.store(self.vehicles)
         self._version += 1
         self._synced = True
+
+    def invalidate(self) -> None:
+        """The vehicles were changed outside an env step: the next step reads them all."""
+        self._synced = False
 
     def sync(self) -> None:
         """Make sure the core holds the vehicles' current state (after a reset, say)."""
@@ -178,7 +193,12 @@ class CompiledKinematicObservation(FastKinematicObservation):
 
 class CompiledEnvMixin:
     """AbstractEnv._simulate with the frames in the core: the action is applied where upstream
-    applies it, then the state is loaded once, the frames run, and it is stored back."""
+    applies it, then the state is loaded, the frames run, and it is stored back.
+
+    Between env steps the core keeps the state it stored, so a step reads back only the
+    vehicles the action set (the controlled ones). Code that changes another vehicle between
+    steps must say so with `env.road.invalidate()`; a reset, or a new vehicle list, reloads
+    everything by itself."""
 
     road_class = CompiledRoad
     observation_class = CompiledKinematicObservation
@@ -193,8 +213,9 @@ class CompiledEnvMixin:
                     and self.steps % frames == 0:
                 if loaded:
                     road.store()
-                    loaded = False
                 self.action_type.act(action)
+                road.load(changed=self.controlled_vehicles)
+                loaded = True
             if not loaded:
                 road.load()
                 loaded = True

@@ -223,36 +223,16 @@ class Core {
 
   // Every vehicle's dynamic state from its Python object.
   void load(const py::list& vehicles) {
-    const Names& N = names();
     check_count(vehicles);
-    for (int i = 0; i < n_; ++i) {
-      py::handle v = vehicles[i];
-      State& s = state_[i];
-      const double* position = vector2(attr(v, N.position), false);
-      s.x = position[0];
-      s.y = position[1];
-      s.heading = get_double(v, N.heading);
-      s.speed = get_double(v, N.speed);
-      s.lane = static_cast<int>(lane_number(attr(v, N.lane_index)));
-      s.crashed = get_bool(v, N.crashed);
-      py::object impact = attr(v, N.impact);
-      s.has_impact = !impact.is_none();
-      if (s.has_impact) {
-        const double* d = vector2(impact, false);
-        s.impact_x = d[0];
-        s.impact_y = d[1];
-      }
-      py::object action = attr(v, N.action);
-      s.steering = item(action, N.steering);
-      s.acceleration = item(action, N.acceleration);
-      if (params_[i].kind == IDM) {
-        s.target = static_cast<int>(lane_number(attr(v, N.target_lane_index)));
-        s.timer = get_double(v, N.timer);
-      } else {
-        s.target = -1;
-      }
-      if (s.lane < 0 || s.lane >= lane_count_ || s.target >= lane_count_)
-        throw py::value_error("accelerated highway-env: a lane index outside the road");
+    for (int i = 0; i < n_; ++i) load_vehicle(i, vehicles[i]);
+  }
+
+  // The dynamic state of the vehicles at `rows` only: the others already hold theirs.
+  void load_rows(const py::list& vehicles, const std::vector<int>& rows) {
+    check_count(vehicles);
+    for (int i : rows) {
+      if (i < 0 || i >= n_) throw py::index_error("accelerated highway-env: no such vehicle row");
+      load_vehicle(i, vehicles[i]);
     }
   }
 
@@ -394,6 +374,36 @@ class Core {
   }
 
  private:
+  void load_vehicle(int i, py::handle v) {
+    const Names& N = names();
+    State& s = state_[i];
+    const double* position = vector2(attr(v, N.position), false);
+    s.x = position[0];
+    s.y = position[1];
+    s.heading = get_double(v, N.heading);
+    s.speed = get_double(v, N.speed);
+    s.lane = static_cast<int>(lane_number(attr(v, N.lane_index)));
+    s.crashed = get_bool(v, N.crashed);
+    py::object impact = attr(v, N.impact);
+    s.has_impact = !impact.is_none();
+    if (s.has_impact) {
+      const double* d = vector2(impact, false);
+      s.impact_x = d[0];
+      s.impact_y = d[1];
+    }
+    py::object action = attr(v, N.action);
+    s.steering = item(action, N.steering);
+    s.acceleration = item(action, N.acceleration);
+    if (params_[i].kind == IDM) {
+      s.target = static_cast<int>(lane_number(attr(v, N.target_lane_index)));
+      s.timer = get_double(v, N.timer);
+    } else {
+      s.target = -1;
+    }
+    if (s.lane < 0 || s.lane >= lane_count_ || s.target >= lane_count_)
+      throw py::value_error("accelerated highway-env: a lane index outside the road");
+  }
+
   void check_count(const py::list& vehicles) const {
     if (static_cast<int>(py::len(vehicles)) != n_)
       throw py::value_error("accelerated highway-env: the vehicle list changed size");
@@ -678,6 +688,7 @@ PYBIND11_MODULE(_core, m) {
                     std::vector<bool>, double, py::list, py::list>())
       .def("set_vehicles", &Core::set_vehicles)
       .def("load", &Core::load)
+      .def("load_rows", &Core::load_rows)
       .def("store", &Core::store)
       .def("frame", &Core::frame)
       .def("contacts", &Core::contacts)

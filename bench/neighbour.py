@@ -1,0 +1,95 @@
+"""What a busy second core costs the update on the first: the compiled bagsac update's thread
+CPU time, pinned to one CPU, while the other CPU is idle, spins an integer loop, or runs
+single-thread sgemm (the kind of work the ensemble and the actors do beside the learner).
+
+In a cluster the learner has a core to itself, yet its update takes more CPU than in the
+isolated bench. On a machine whose two CPUs share one physical core (SMT siblings, common for
+cloud vCPUs) or its memory bandwidth, work on the neighbour slows the update down; this
+measures by how much. The conditions take turns, a block of updates each, for `repeats`
+rounds; figures are medians of thread CPU ms per update.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import statistics
+from typing import Any
+
+import torch
+
+from bench.update import LAMBDA, UPDATES_PER_BLOCK, WARMUP_UPDATES, fixed_batch, time_block
+from common.algo.manual_gsac import ManualGradientGSACLearner
+from common.config import preset
+
+CONDITIONS = ("idle", "integer loop", "sgemm")
+
+
+def _spin(cpu: int) -> None:
+    os.sched_setaffinity(0, {cpu})
+    x = 0
+    while True:
+        x = (x * 1103515245 + 12345) & 0x7FFFFFFF
+
+
+def _sgemm(cpu: int) -> None:
+    os.sched_setaffinity(0, {cpu})
+    torch.set_num_threads(1)
+    a, b = torch.randn(512, 512), torch.randn(512, 512)
+    while True:
+        torch.mm(a, b)
+
+
+def measure(repeats: int = 15, batch: int = 256) -> dict[str, Any] | None:
+    """Median CPU ms per compiled update under each neighbour condition, or None on one CPU."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None
+    own, neighbour = cpus[0], cpus[1]
+    before = os.sched_getaffinity(0)
+    threads = torch.get_num_threads()
+    context = mp.get_context("spawn")
+    workers = {"integer loop": context.Process(target=_spin, args=(neighbour,), daemon=True),
+               "sgemm": context.Process(target=_sgemm, args=(neighbour,), daemon=True)}
+    try:
+        os.sched_setaffinity(0, {own})
+        torch.set_num_threads(1)
+        cfg = preset("bagsac")
+        cfg.sac.batch_size = batch
+        cfg.validate()
+        learner = ManualGradientGSACLearner(cfg, compiled=True)
+        data = fixed_batch(cfg, batch)
+        update = lambda: learner.update(data, LAMBDA)  # noqa: E731
+        for _ in range(WARMUP_UPDATES):
+            update()
+        for worker in workers.values():
+            worker.start()
+            os.kill(worker.pid, signal.SIGSTOP)
+        rounds: dict[str, list[float]] = {c: [] for c in CONDITIONS}
+        for _ in range(repeats):
+            for condition in CONDITIONS:
+                worker = workers.get(condition)
+                if worker is not None:
+                    os.kill(worker.pid, signal.SIGCONT)
+                rounds[condition].append(time_block(update, UPDATES_PER_BLOCK)[1])
+                if worker is not None:
+                    os.kill(worker.pid, signal.SIGSTOP)
+    finally:
+        for worker in workers.values():
+            if worker.pid is not None:
+                worker.kill()
+                worker.join()
+        os.sched_setaffinity(0, before)
+        torch.set_num_threads(threads)
+    ms = {c: 1e3 * statistics.median(v) for c, v in rounds.items()}
+    return {"cpus": [own, neighbour], "repeats": repeats, "cpu_ms_per_update": ms,
+            "slowdown": {c: ms[c] / ms["idle"] for c in CONDITIONS}}
+
+
+def describe(r: dict[str, Any] | None) -> str:
+    if r is None:
+        return "one CPU: no neighbour to measure"
+    ms, slow = r["cpu_ms_per_update"], r["slowdown"]
+    return (f"compiled bagsac update on CPU {r['cpus'][0]}, CPU ms while CPU {r['cpus'][1]} is "
+            + ", ".join(f"{c} {ms[c]:.2f} (x{slow[c]:.2f})" for c in CONDITIONS))
