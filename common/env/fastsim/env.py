@@ -12,6 +12,7 @@ from highway_env import utils
 from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
 from highway_env.vehicle.controller import ControlledVehicle
 
+from common.env.fastsim import traffic
 from common.env.fastsim.compiled import CompiledEnvMixin, core_status
 from common.env.fastsim.geometry import UnsupportedScene
 from common.env.fastsim.observation import FastKinematicObservation
@@ -19,8 +20,9 @@ from common.env.fastsim.road import FastRoad
 
 
 class FastEnvMixin:
-    """Swaps in `road_class` after the road is built and `observation_class` for observations;
-    everything else (scenario creation, RNG use, rewards, termination) is upstream's."""
+    """Swaps in `road_class` after the road is built, `observation_class` for observations and
+    traffic.create_vehicles at reset; everything else (RNG use, rewards, termination) is
+    upstream's."""
 
     road_class = FastRoad
     observation_class = FastKinematicObservation
@@ -28,6 +30,19 @@ class FastEnvMixin:
     def _create_road(self) -> None:
         super()._create_road()
         self.road = self.road_class.from_road(self.road)
+
+    def _create_vehicles(self) -> None:
+        """Upstream's traffic at reset through traffic.create_vehicles (the same draws and
+        vehicles, without upstream's scan of every vehicle per new vehicle), then
+        HighwayEnvFast's rule that only controlled vehicles check collisions; upstream's own
+        where the vehicle type creates its vehicles its own way."""
+        if not traffic.create_vehicles(self):
+            super()._create_vehicles()
+            return
+        if isinstance(self, HighwayEnvFast):
+            for vehicle in self.road.vehicles:
+                if vehicle not in self.controlled_vehicles:
+                    vehicle.check_collisions = False
 
     def define_spaces(self) -> None:
         super().define_spaces()
