@@ -109,7 +109,7 @@ class ObservationModel:
         occluded = self.occluder.sample(p)
         obs[occluded] = 0.0
         if sigma > 0:
-            noisy = np.flatnonzero(obs[:, 0] > 0.5)  # occluded rows are all zero by now
+            noisy = (obs[:, 0] > 0.5).nonzero()[0]  # occluded rows are all zero by now
             if noisy.size:
                 noise = self.rng.normal(0.0, sigma, size=(noisy.size, obs.shape[1] - 1))
                 obs[noisy, 1:] += noise.astype(np.float32)
