@@ -14,7 +14,8 @@ its heap; each fault costs time), the FLOPs of one update
 addmm of one update, replayed back to back), the compute bound they give (FLOPs / that rate)
 and the fraction of it each path reaches (bound / CPU time per update).
 
-`python -m bench.update` prints a table and writes bench-results/update.json.
+`python -m bench.update` prints a table and writes bench-results/update.json;
+`python -m bench.update --composition` says where the compiled update's CPU goes.
 """
 
 from __future__ import annotations
@@ -26,9 +27,11 @@ import statistics
 import time
 from pathlib import Path
 from typing import Any, Callable
+from unittest import mock
 
 import numpy as np
 import torch
+from torch.profiler import ProfilerActivity, profile
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -37,6 +40,7 @@ from common.config import RunConfig, preset
 from common.algo.gru_sac import GRUSACLearner
 from common.algo.gsac import GSACLearner, to_tensors
 from common.algo.transitions import replay_columns
+from common.algo import manual_gsac
 from common.algo.manual_gsac import ManualGradientGSACLearner
 from common.algo.ensemble import disagreement
 from common.algo.guidance import PerRowLambda
@@ -262,12 +266,51 @@ def print_table(results: list[dict[str, Any]]) -> None:
               f"{r['sgemm_gflop_per_s']:.0f} GFLOP/s -> compute bound {r['compute_bound_ms']:.2f} ms")
 
 
+def composition(method: str = "bagsac", batch: int = 256, updates: int = 50) -> dict[str, float]:
+    """Where the compiled update's CPU goes, ms per update under torch.profiler: the matmuls
+    (MKL through aten::mm / addmm), Inductor's fused kernels, and the rest (the graph's wrapper,
+    allocation, the noise draws). The graph is built with a Python wrapper and kernel
+    profiling, so that the profiler sees each kernel (the C++ wrapper hides them)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        cfg = preset(method)
+        cfg.sac.batch_size = batch
+        cfg.validate()
+        data = fixed_batch(cfg, batch)
+        with mock.patch.object(manual_gsac, "COMPILE_OPTIONS", {"cpp.enable_kernel_profile": True}):
+            learner = ManualGradientGSACLearner(cfg, compiled=True)
+        for _ in range(WARMUP_UPDATES):
+            learner.update(data, LAMBDA)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(updates):
+                learner.update(data, LAMBDA)
+    finally:
+        torch.set_num_threads(threads)
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    matmuls = sum(e.self_cpu_time_total for e in events if e.key in ("aten::mm", "aten::addmm"))
+    kernels = sum(e.self_cpu_time_total for e in events if e.key.startswith("graph_"))
+    per = 1e-3 / updates  # profiler times are in us
+    return {"total_ms": total * per, "matmul_ms": matmuls * per, "fused_kernels_ms": kernels * per,
+            "rest_ms": (total - matmuls - kernels) * per}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.update", description=__doc__)
+    parser.add_argument("--composition", action="store_true",
+                        help="instead: where the compiled update's CPU goes (torch.profiler)")
     parser.add_argument("--methods", nargs="+", default=["bagsac", "sac"])
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=15)
     args = parser.parse_args()
+    if args.composition:
+        for method in args.methods:
+            c = composition(method, args.batch)
+            print(f"{method}: compiled update {c['total_ms']:.2f} ms under the profiler: matmuls "
+                  f"{c['matmul_ms']:.2f} ({c['matmul_ms'] / c['total_ms']:.0%}), fused kernels "
+                  f"{c['fused_kernels_ms']:.2f}, the rest {c['rest_ms']:.2f}")
+        return
     results = [measure(m, args.batch, args.repeats) for m in args.methods]
     print_table(results)
     OUT.mkdir(exist_ok=True)
