@@ -12,7 +12,9 @@ page faults per update (glibc hands out fresh pages for 128 KB+ tensors whenever
 its heap; each fault costs time), the FLOPs of one update
 (torch.utils.flop_counter), the sgemm rate on the manual update's own matmul shapes (every mm /
 addmm of one update, replayed back to back), the compute bound they give (FLOPs / that rate)
-and the fraction of it each path reaches (bound / CPU time per update).
+and the fraction of it each path reaches (bound / CPU time per update). The replay is timed in
+every round beside the updates (best of 3), and the fraction is the median of the rounds'
+ratios, so that a drift of the machine's speed moves both sides of it alike.
 
 `python -m bench.update` prints a table and writes bench-results/update.json;
 `python -m bench.update --composition` says where the compiled update's CPU goes.
@@ -50,6 +52,7 @@ OUT = Path("bench-results")
 LAMBDA = 0.1
 UPDATES_PER_BLOCK = 10
 WARMUP_UPDATES = 10
+REPLAYS_PER_ROUND = 3  # the bound's matmul replays in each round (the best is taken)
 # every way to run one update, the readable reference first (its speedup is 1 by definition)
 PATHS: dict[str, Callable[[RunConfig], Any]] = {
     "reference": ReferenceGSACLearner,
@@ -86,18 +89,23 @@ class MatmulShapes(TorchDispatchMode):
         return func(*args, **(kwargs or {}))
 
 
-def sgemm_peak(operands: list[Operands], repeats: int = 10) -> tuple[float, float]:
-    """(FLOPs, best thread CPU seconds) of replaying the recorded matmuls back to back as mm."""
-    pairs = [(torch.empty_strided(sa, ta).normal_(), torch.empty_strided(sb, tb).normal_())
-             for sa, ta, sb, tb in operands]
-    flops = sum(2.0 * a.shape[0] * a.shape[1] * b.shape[1] for a, b in pairs)
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.thread_time()
-        for a, b in pairs:
-            torch.mm(a, b)
-        best = min(best, time.thread_time() - start)
-    return flops, best
+class MatmulReplay:
+    """The recorded matmuls on fresh random operands, replayed back to back as mm."""
+
+    def __init__(self, operands: list[Operands]):
+        self.pairs = [(torch.empty_strided(sa, ta).normal_(), torch.empty_strided(sb, tb).normal_())
+                      for sa, ta, sb, tb in operands]
+        self.flops = sum(2.0 * a.shape[0] * a.shape[1] * b.shape[1] for a, b in self.pairs)
+
+    def best_seconds(self, repeats: int) -> float:
+        """The best thread CPU seconds of `repeats` replays."""
+        best = float("inf")
+        for _ in range(repeats):
+            start = time.thread_time()
+            for a, b in self.pairs:
+                torch.mm(a, b)
+            best = min(best, time.thread_time() - start)
+        return best
 
 
 def update_flops(update: Callable[[], Any]) -> float:
@@ -141,17 +149,21 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
         shapes = MatmulShapes()
         with shapes:
             updates["manual"]()
-        gemm_flops, gemm_seconds = sgemm_peak(shapes.operands)
+        replay = MatmulReplay(shapes.operands)
+        replay.best_seconds(REPLAYS_PER_ROUND)  # warm
 
+        # the bound is timed in every round, beside the updates it is held against
         rounds: dict[str, list[tuple[float, float, float]]] = {name: [] for name in updates}
+        bounds: list[float] = []  # seconds per update at the sgemm rate of each round
         for _ in range(repeats):
             for name, update in updates.items():
                 rounds[name].append(time_block(update, UPDATES_PER_BLOCK))
+            bounds.append(flops["manual"] * replay.best_seconds(REPLAYS_PER_ROUND) / replay.flops)
     finally:
         torch.set_num_threads(threads)
 
-    peak = gemm_flops / gemm_seconds
-    bound_s = flops["manual"] / peak
+    bound_s = statistics.median(bounds)
+    peak = flops["manual"] / bound_s
     ref = rounds["reference"]
     rows = {}
     for name, samples in rounds.items():
@@ -161,7 +173,8 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
                       "cpu_ms_per_update": cpu * 1e3, "cpu_updates_per_s": 1.0 / cpu,
                       "page_faults_per_update": statistics.median(s[2] for s in samples),
                       "mflop_per_update": flops[name] / 1e6,
-                      "compute_bound_fraction": bound_s / cpu,
+                      "compute_bound_fraction": statistics.median(
+                          b / sample[1] for b, sample in zip(bounds, samples)),
                       "speedup": statistics.median(r[0] / f[0] for r, f in zip(ref, samples)),
                       "cpu_speedup": statistics.median(r[1] / f[1] for r, f in zip(ref, samples))}
     return {
