@@ -24,19 +24,22 @@ from common.algo.manual_gsac import ManualGradientGSACLearner
 from common.config import preset
 
 CONDITIONS = ("idle", "integer loop", "sgemm")
+READY_TIMEOUT_S = 120.0
 
 
-def _spin(cpu: int) -> None:
+def _spin(cpu: int, ready) -> None:
     os.sched_setaffinity(0, {cpu})
+    ready.set()
     x = 0
     while True:
         x = (x * 1103515245 + 12345) & 0x7FFFFFFF
 
 
-def _sgemm(cpu: int) -> None:
+def _sgemm(cpu: int, ready) -> None:
     os.sched_setaffinity(0, {cpu})
     torch.set_num_threads(1)
     a, b = torch.randn(512, 512), torch.randn(512, 512)
+    ready.set()
     while True:
         torch.mm(a, b)
 
@@ -47,11 +50,13 @@ def measure(repeats: int = 15, batch: int = 256) -> dict[str, Any] | None:
     if len(cpus) < 2:
         return None
     own, neighbour = cpus[0], cpus[1]
-    before = os.sched_getaffinity(0)
     threads = torch.get_num_threads()
     context = mp.get_context("spawn")
-    workers = {"integer loop": context.Process(target=_spin, args=(neighbour,), daemon=True),
-               "sgemm": context.Process(target=_sgemm, args=(neighbour,), daemon=True)}
+    ready = {name: context.Event() for name in CONDITIONS[1:]}
+    workers = {"integer loop": context.Process(target=_spin, args=(neighbour, ready["integer loop"]),
+                                               daemon=True),
+               "sgemm": context.Process(target=_sgemm, args=(neighbour, ready["sgemm"]),
+                                        daemon=True)}
     try:
         os.sched_setaffinity(0, {own})
         torch.set_num_threads(1)
@@ -63,8 +68,10 @@ def measure(repeats: int = 15, batch: int = 256) -> dict[str, Any] | None:
         update = lambda: learner.update(data, LAMBDA)  # noqa: E731
         for _ in range(WARMUP_UPDATES):
             update()
-        for worker in workers.values():
+        for name, worker in workers.items():  # each stopped once it is in its loop
             worker.start()
+            if not ready[name].wait(READY_TIMEOUT_S):
+                raise RuntimeError(f"bench.neighbour: the {name} worker did not start")
             os.kill(worker.pid, signal.SIGSTOP)
         rounds: dict[str, list[float]] = {c: [] for c in CONDITIONS}
         for _ in range(repeats):
@@ -80,7 +87,7 @@ def measure(repeats: int = 15, batch: int = 256) -> dict[str, Any] | None:
             if worker.pid is not None:
                 worker.kill()
                 worker.join()
-        os.sched_setaffinity(0, before)
+        os.sched_setaffinity(0, set(cpus))
         torch.set_num_threads(threads)
     ms = {c: 1e3 * statistics.median(v) for c, v in rounds.items()}
     return {"cpus": [own, neighbour], "repeats": repeats, "cpu_ms_per_update": ms,
