@@ -19,9 +19,8 @@ from typing import Any
 
 import torch
 
-from bench.update import LAMBDA, UPDATES_PER_BLOCK, WARMUP_UPDATES, fixed_batch, time_block
+from bench.update import LAMBDA, UPDATES_PER_BLOCK, WARMUP_UPDATES, method_and_batch, time_block
 from common.algo.manual_gsac import ManualGradientGSACLearner
-from common.config import preset
 
 CONDITIONS = ("idle", "integer loop", "sgemm")
 READY_TIMEOUT_S = 120.0
@@ -60,11 +59,8 @@ def measure(repeats: int = 15, batch: int = 256) -> dict[str, Any] | None:
     try:
         os.sched_setaffinity(0, {own})
         torch.set_num_threads(1)
-        cfg = preset("bagsac")
-        cfg.sac.batch_size = batch
-        cfg.validate()
+        cfg, data = method_and_batch("bagsac", batch)
         learner = ManualGradientGSACLearner(cfg, compiled=True)
-        data = fixed_batch(cfg, batch)
         update = lambda: learner.update(data, LAMBDA)  # noqa: E731
         for _ in range(WARMUP_UPDATES):
             update()

@@ -74,6 +74,14 @@ def fixed_batch(cfg: RunConfig, batch: int, seed: int = 0) -> dict[str, torch.Te
     return to_tensors(arrays)
 
 
+def method_and_batch(method: str, batch: int) -> tuple[RunConfig, dict[str, torch.Tensor]]:
+    """The method's preset at minibatch size `batch`, validated, and one random minibatch."""
+    cfg = preset(method)
+    cfg.sac.batch_size = batch
+    cfg.validate()
+    return cfg, fixed_batch(cfg, batch)
+
+
 class MatmulShapes(TorchDispatchMode):
     """Records the operands (shape and strides) of every mm / addmm run under it."""
 
@@ -134,10 +142,7 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        cfg = preset(method)
-        cfg.sac.batch_size = batch
-        cfg.validate()
-        data = fixed_batch(cfg, batch)
+        cfg, data = method_and_batch(method, batch)
         learners = {name: make(cfg) for name, make in PATHS.items()}
         updates = {name: (lambda l=learner: l.update(data, LAMBDA)) for name, learner in learners.items()}
         for update in updates.values():  # the compiled path compiles here
@@ -287,10 +292,7 @@ def composition(method: str = "bagsac", batch: int = 256, updates: int = 50) -> 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        cfg = preset(method)
-        cfg.sac.batch_size = batch
-        cfg.validate()
-        data = fixed_batch(cfg, batch)
+        cfg, data = method_and_batch(method, batch)
         with mock.patch.object(manual_gsac, "COMPILE_OPTIONS", {"cpp.enable_kernel_profile": True}):
             learner = ManualGradientGSACLearner(cfg, compiled=True)
         for _ in range(WARMUP_UPDATES):

@@ -106,8 +106,11 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as scratch:
         other = Path(scratch) / "other"
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(other),
-                        args.commit], check=True, capture_output=True)
+        added = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach",
+                                str(other), args.commit], capture_output=True, text=True)
+        if added.returncode:
+            why = (added.stderr.strip().splitlines() or ["git worktree add failed"])[-1]
+            sys.exit(f"bench.versus: cannot check out {args.commit!r}: {why}")
         try:
             result = measure(other, args.rounds, args.sim_steps, args.slow_steps)
         finally:
