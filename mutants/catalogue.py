@@ -306,7 +306,10 @@ MUTANTS = [
            MANUAL_TESTS,
            (MANUAL, "threshold_backward(dy.mm(weight), inputs[i], 0.0)",
             "threshold_backward(dy.mm(weight), inputs[i - 1] if i > 1 else inputs[i], 0.0)")),
-mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ignores its ReLUs",
+    mutant("compiled-guards-skipped-on-new-layout", "the compiled update skips Dynamo's guards "
+           "for a minibatch of another shape", MANUAL_TESTS,
+           (MANUAL, "tuple((k, v.shape, v.dtype) for k, v in batch.items())", "tuple(batch)")),
+    mutant("ensemble-backward-no-relu-mask", "the ensemble's written-out backward ignores its ReLUs",
            ("tests/test_ensemble.py",),
            ("common/algo/networks.py", """dy = torch.ops.aten.threshold_backward(
                     torch.bmm(dy, self.weights[i].transpose(1, 2)), inputs[i], 0.0)""",

@@ -195,3 +195,24 @@ def test_a_compiled_update_that_cannot_compile_says_so_in_one_line():
     assert message.startswith("sac.update: compiled, but torch.compile fails here")
     assert "No working C++ compiler" in message and "sac.update=manual" in message
     assert "\n" not in message and "VERBOSE" not in message
+
+
+def test_guards_are_skipped_only_while_the_inputs_layout_is_the_last_guarded_calls():
+    """A guard-free call of the graph compiled for another minibatch shape would run its
+    kernels on the wrong sizes: every new layout (a batch size, a per-row lambda, a column)
+    goes through Dynamo's guards first."""
+    cfg = preset("bagsac").validate()
+    learner = ManualGradientGSACLearner(cfg)
+    learner.compiled = True  # the guard logic without a compile: _steps records its stance
+    stances = []
+    learner._steps = lambda batch, lam, noises: stances.append(
+        torch._dynamo.eval_frame._stance.skip_guard_eval_unsafe)
+    noises = [torch.zeros(8, 2)] * 3
+    wide, narrow = fixed_batch(cfg, 8), fixed_batch(cfg, 4)
+    calls = [(wide, torch.tensor(0.1)), (wide, torch.tensor(0.2)), (narrow, torch.tensor(0.1)),
+             (narrow, torch.tensor(0.1)), (narrow, torch.zeros(4)), (narrow, torch.zeros(4)),
+             ({**narrow, "reward": narrow["reward"].double()}, torch.zeros(4))]
+    for batch, lam in calls:
+        learner.run_steps(batch, lam, noises)
+    assert stances == [False, True, False, True, False, True, False]
+    assert not torch._dynamo.eval_frame._stance.skip_guard_eval_unsafe  # restored

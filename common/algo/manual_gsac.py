@@ -156,12 +156,15 @@ class ManualGradientGSACLearner(GSACLearner):
 
     `compiled`: the whole update but its noise draws is one torch.compile graph (Inductor
     fuses the elementwise tails and the Adam and Polyak steps; the matmuls stay MKL's): one
-    graph, not three graphs and eager Adam steps.
+    graph, not three graphs and eager Adam steps. Dynamo's guards (hundreds: every parameter
+    and optimiser state) run only when the minibatch's layout differs from the last guarded
+    call's; otherwise the graph that call chose runs with its guards skipped (`run_steps`).
     """
 
     def __init__(self, cfg: RunConfig, compiled: bool = False):
         super().__init__(cfg)
         self.compiled = compiled
+        self._guarded_layout: tuple | None = None  # the inputs' layout at the last guarded call
         if compiled:
             self._steps = torch.compile(self._steps, fullgraph=True, dynamic=False,
                                         options=COMPILE_OPTIONS)
@@ -190,9 +193,25 @@ class ManualGradientGSACLearner(GSACLearner):
         n, a_dim = batch["reward"].shape[0], self.control.action_dim
         # the autograd update's draws, in its order: the TD target's actor, then the actors'
         noises = [torch.randn(n, a_dim) for _ in range(2 + self.guided)]
-        metrics = self._steps(batch, torch.as_tensor(lam, dtype=torch.float32), noises)
+        metrics = self.run_steps(batch, torch.as_tensor(lam, dtype=torch.float32), noises)
         self.updates += 1
         return UpdateMetrics({k: metrics[k] for k in METRICS if k in metrics})
+
+    def run_steps(self, batch: Batch, lam: torch.Tensor, noises: list[torch.Tensor]
+                  ) -> dict[str, torch.Tensor]:
+        """`_steps`; compiled, with Dynamo's guards skipped while the inputs' layout (names,
+        shapes, dtypes) is the last guarded call's. Everything else the guards check is fixed
+        for a learner's life: its modules, the optimisers' tensors, the config's constants."""
+        if not self.compiled:
+            return self._steps(batch, lam, noises)
+        layout = (tuple((k, v.shape, v.dtype) for k, v in batch.items()), lam.shape,
+                  tuple(n.shape for n in noises))
+        if layout == self._guarded_layout:
+            with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
+                return self._steps(batch, lam, noises)
+        metrics = self._steps(batch, lam, noises)
+        self._guarded_layout = layout
+        return metrics
 
     def _steps(self, batch: Batch, lam: torch.Tensor, noises: list[torch.Tensor]
                ) -> dict[str, torch.Tensor]:
