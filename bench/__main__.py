@@ -86,7 +86,9 @@ def bench_update(args: argparse.Namespace) -> dict:
                           for name, row in r["paths"].items())
         print(f"  update {method:7s} {paths}; compute bound {1e3 / r['compute_bound_ms']:6.1f}/s "
               f"({r['sgemm_gflop_per_s']:.0f} GFLOP/s sgemm), compiled at "
-              f"{r['paths']['compiled']['compute_bound_fraction']:.0%} of it", flush=True)
+              f"{r['paths']['compiled']['compute_bound_fraction']:.0%} of it; "
+              f"{r['paths']['compiled']['square_bound_fraction']:.0%} of the bound at a 1024^3 "
+              f"sgemm's {r['sgemm_1024_gflop_per_s']:.0f} GFLOP/s", flush=True)
     return rows
 
 

@@ -14,7 +14,9 @@ its heap; each fault costs time), the FLOPs of one update
 addmm of one update, replayed back to back), the compute bound they give (FLOPs / that rate)
 and the fraction of it each path reaches (bound / CPU time per update). The replay is timed in
 every round beside the updates (best of 3), and the fraction is the median of the rounds'
-ratios, so that a drift of the machine's speed moves both sides of it alike.
+ratios, so that a drift of the machine's speed moves both sides of it alike. A second bound
+takes the rate of a 1024^3 sgemm, timed the same way (`square_bound_fraction`): square
+matmuls run nearer the machine's peak than the update's 256-row shapes.
 
 `python -m bench.update` prints a table and writes bench-results/update.json;
 `python -m bench.update --composition` says where the compiled update's CPU goes.
@@ -53,6 +55,7 @@ LAMBDA = 0.1
 UPDATES_PER_BLOCK = 10
 WARMUP_UPDATES = 10
 REPLAYS_PER_ROUND = 3  # the bound's matmul replays in each round (the best is taken)
+SQUARE = 1024  # the side of the square sgemm of the second bound
 # every way to run one update, the readable reference first (its speedup is 1 by definition)
 PATHS: dict[str, Callable[[RunConfig], Any]] = {
     "reference": ReferenceGSACLearner,
@@ -156,14 +159,18 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
             updates["manual"]()
         replay = MatmulReplay(shapes.operands)
         replay.best_seconds(REPLAYS_PER_ROUND)  # warm
+        square = MatmulReplay([((SQUARE, SQUARE), (SQUARE, 1), (SQUARE, SQUARE), (SQUARE, 1))])
+        square.best_seconds(REPLAYS_PER_ROUND)
 
         # the bound is timed in every round, beside the updates it is held against
         rounds: dict[str, list[tuple[float, float, float]]] = {name: [] for name in updates}
         bounds: list[float] = []  # seconds per update at the sgemm rate of each round
+        square_bounds: list[float] = []  # the same at the square sgemm's rate
         for _ in range(repeats):
             for name, update in updates.items():
                 rounds[name].append(time_block(update, UPDATES_PER_BLOCK))
             bounds.append(flops["manual"] * replay.best_seconds(REPLAYS_PER_ROUND) / replay.flops)
+            square_bounds.append(flops["manual"] * square.best_seconds(REPLAYS_PER_ROUND) / square.flops)
     finally:
         torch.set_num_threads(threads)
 
@@ -180,6 +187,8 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
                       "mflop_per_update": flops[name] / 1e6,
                       "compute_bound_fraction": statistics.median(
                           b / sample[1] for b, sample in zip(bounds, samples)),
+                      "square_bound_fraction": statistics.median(
+                          b / sample[1] for b, sample in zip(square_bounds, samples)),
                       "speedup": statistics.median(r[0] / f[0] for r, f in zip(ref, samples)),
                       "cpu_speedup": statistics.median(r[1] / f[1] for r, f in zip(ref, samples))}
     return {
@@ -188,6 +197,7 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
         "matmuls_per_update": len(shapes.operands),
         "sgemm_gflop_per_s": peak / 1e9,
         "compute_bound_ms": bound_s * 1e3,
+        "sgemm_1024_gflop_per_s": flops["manual"] / statistics.median(square_bounds) / 1e9,
     }
 
 
@@ -281,7 +291,8 @@ def print_table(results: list[dict[str, Any]]) -> None:
                   f"{row['compute_bound_fraction']:.0%} |")
     for r in results:
         print(f"{r['method']}: sgemm on the manual update's {r['matmuls_per_update']} matmul shapes "
-              f"{r['sgemm_gflop_per_s']:.0f} GFLOP/s -> compute bound {r['compute_bound_ms']:.2f} ms")
+              f"{r['sgemm_gflop_per_s']:.0f} GFLOP/s -> compute bound {r['compute_bound_ms']:.2f} ms; "
+              f"a 1024^3 sgemm {r['sgemm_1024_gflop_per_s']:.0f} GFLOP/s")
 
 
 def composition(method: str = "bagsac", batch: int = 256, updates: int = 50) -> dict[str, float]:
