@@ -304,8 +304,8 @@ MUTANTS = [
            (MANUAL, "(c_mean - distilled) * (1.0 - c_mean ** 2)", "(c_mean - distilled)")),
     mutant("manual-relu-mask-on-wrong-layer", "a ReLU's gradient masked by the layer's input",
            MANUAL_TESTS,
-           (MANUAL, "threshold_backward(dy.mm(weight), inputs[i], 0.0)",
-            "threshold_backward(dy.mm(weight), inputs[i - 1] if i > 1 else inputs[i], 0.0)")),
+           (MANUAL, "threshold_backward(dy.mm(weight), x, 0.0)",
+            "threshold_backward(dy.mm(weight), inputs[i - 1] if i > 1 else x, 0.0)")),
     mutant("compiled-guards-skipped-on-new-layout", "the compiled update skips Dynamo's guards "
            "for a minibatch of another shape", MANUAL_TESTS,
            (MANUAL, "tuple((k, v.shape, v.dtype) for k, v in batch.items())", "tuple(batch)")),

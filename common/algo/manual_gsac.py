@@ -65,16 +65,23 @@ def mlp_backward(layers: Layers, inputs: list[torch.Tensor], dy: torch.Tensor,
                  param_grads: bool = True, input_columns: slice | None = None
                  ) -> tuple[list[torch.Tensor], torch.Tensor | None]:
     """Gradients of the layers' (weight, bias), in parameter order, and, where `input_columns`
-    is given, of those columns of the MLP's input."""
+    is given, of those columns of the MLP's input.
+
+    MKL runs a product whose output has few columns several times slower than its transpose
+    (a 128 x 27 dW: 64 against 41 us, one thread): a layer narrower in than out takes its dW as
+    (x^T dy)^T, and the few input columns' gradient multiplies by a column-major copy of them."""
     grads: list[torch.Tensor] = []
     for i in range(len(layers) - 1, -1, -1):
-        weight = layers[i].weight
+        weight, x = layers[i].weight, inputs[i]
         if param_grads:
-            grads[:0] = [dy.t().mm(inputs[i]), dy.sum(0)]
+            d_weight = (x.t().mm(dy).t().contiguous() if x.shape[1] < dy.shape[1]
+                        else dy.t().mm(x))
+            grads[:0] = [d_weight, dy.sum(0)]
         if i > 0:
-            dy = torch.ops.aten.threshold_backward(dy.mm(weight), inputs[i], 0.0)
-    dx = dy.mm(weight[:, input_columns]) if input_columns is not None else None
-    return grads, dx
+            dy = torch.ops.aten.threshold_backward(dy.mm(weight), x, 0.0)
+    if input_columns is None:
+        return grads, None
+    return grads, dy.mm(weight[:, input_columns].t().contiguous().t())
 
 
 def adam_in_torch_ops(optimizer: FusedAdam, grads: list[torch.Tensor]) -> None:
