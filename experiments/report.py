@@ -133,8 +133,11 @@ class Index:
         ran = {key[1] for key in self.groups}
         return list(PAPER_LEVELS) + [lv for lv in ("blackout",) if lv in ran]
 
-    def get(self, method: str, level: str, variant: tuple = ()) -> list[Run]:
-        runs = self.groups.get((method, level, tuple(variant)), [])
+    def get(self, method: str, level: str, variant: tuple = (),
+            seeds: tuple[int, ...] | None = None) -> list[Run]:
+        """The runs of one cell, of `seeds` only where given."""
+        runs = [r for r in self.groups.get((method, level, tuple(variant)), [])
+                if seeds is None or r.seed in seeds]
         self.used.update(r.run_id for r in runs)
         return runs
 
@@ -200,18 +203,25 @@ def main_table(ix: Index, methods, levels) -> Table:
                  "Paper: Table tab:main_results; Δ compares the means.")
 
 
-def intervals_table(ix: Index, methods, level: str) -> Table:
-    """Each method's seeds at `level`: the paper's mean, CV and worst seed, with a 95% bootstrap
-    interval of the mean and the IQM (experiments.stats); overlapping intervals are not ranked."""
-    cells = {m: c for m in methods
-             if (c := cell_stats([r.score for r in ix.get(m, level)])) is not None}
-    rows = [[m, str(c.n), fmt(c.mean), fmt(percent(c.cv), 1, "%"), fmt(c.worst),
+def stats_table(title: str, label: str, groups: dict[str, list[Run]], by_mean: bool = True) -> Table:
+    """Each group's per-seed scores: the paper's mean, CV and worst seed, with a 95% bootstrap
+    interval of the mean and the IQM (experiments.stats); overlapping intervals are not ranked.
+    Rows run from the highest mean down (`by_mean`) or in the groups' order."""
+    cells = {name: c for name, runs in groups.items()
+             if (c := cell_stats([r.score for r in runs])) is not None}
+    order = sorted(cells.items(), key=lambda kv: -kv[1].mean) if by_mean else cells.items()
+    rows = [[name, str(c.n), fmt(c.mean), fmt(percent(c.cv), 1, "%"), fmt(c.worst),
              NA if c.low is None else f"[{c.low:.1f}, {c.high:.1f}]", fmt(c.iqm)]
-            for m, c in sorted(cells.items(), key=lambda kv: -kv[1].mean)]
-    return Table(f"Intervals ({level}, last-5 eval average per seed)",
-                 ["method", "seeds", "mean", "CV", "worst seed", "95% CI of the mean", "IQM"],
+            for name, c in order]
+    return Table(title, [label, "seeds", "mean", "CV", "worst seed", "95% CI of the mean", "IQM"],
                  rows, "CI: percentile bootstrap over seeds (10,000 resamples); IQM: the mean of "
                  "the middle half of seeds. " + ranking_note(cells))
+
+
+def intervals_table(ix: Index, methods, level: str) -> Table:
+    """Each method's seeds at `level`, with intervals (`stats_table`)."""
+    return stats_table(f"Intervals ({level}, last-5 eval average per seed)", "method",
+                       {m: ix.get(m, level) for m in methods})
 
 
 def spells_cell(runs: list[Run], kind: str) -> str:
@@ -377,26 +387,46 @@ def ensemble_params(cfg: RunConfig) -> int:
 Extra = Callable[[list[Run], Any], Cell]
 
 
+def ablation_variant(method: str, dotted: str, value) -> tuple:
+    """The run variant of `dotted` = `value`: () where that is the preset's own value."""
+    section, name = dotted.split(".")
+    base = getattr(getattr(preset(method), section), name)
+    return () if value == base else ((dotted, value),)
+
+
+def ablation_label(method: str, dotted: str, value) -> str:
+    return str(value) + (" (default)" if ablation_variant(method, dotted, value) == () else "")
+
+
 def ablation_table(title: str, ix: Index, method: str, level: str, dotted: str, values,
                    extra: dict[str, Extra] | None = None,
                    published: Callable[[Any], list[Cell]] | None = None, note: str = "") -> Table:
-    """One row group per value of `dotted`: last-5 avg, std, seeds, then `extra` columns;
+    """One row group per value of `dotted`, on the ablation grid's seeds (PAPER_SEEDS) so every
+    row stands on the same seeds: last-5 avg, std, seeds, then `extra` columns;
     `published(value)` gives the paper's cells for the same columns (None: no such table)."""
-    section, name = dotted.split(".")
-    base = getattr(getattr(preset(method), section), name)
     extra = extra or {}
     rows = []
     for v in values:
-        runs = ix.get(method, level, () if v == base else ((dotted, v),))
+        runs = ix.get(method, level, ablation_variant(method, dotted, v), PAPER_SEEDS)
         mean = seed_stats(runs)[0]
         std = runs[0].within_std if len(runs) == 1 else seed_stats(runs)[1]
         ours = [num(mean), num(std), Cell(str(len(runs)) if runs else NA)] + \
             [f(runs, v) for f in extra.values()]
-        label = [str(v) + (" (default)" if v == base else "")]
+        label = [ablation_label(method, dotted, v)]
         rows += compared(label, ours, published(v)) if published else [label + ["ours"] + [
             c.text for c in ours]]
     return Table(f"{title} ({method}, {level})", [dotted, "source", "last-5 avg", "std", "seeds",
                                                  *extra], rows, note)
+
+
+def ablation_intervals(title: str, ix: Index, method: str, level: str, dotted: str,
+                       values) -> Table:
+    """The intervals of an ablation's rows (`stats_table`), in the values' order."""
+    groups = {ablation_label(method, dotted, v):
+              ix.get(method, level, ablation_variant(method, dotted, v), PAPER_SEEDS)
+              for v in values}
+    name = title.removeprefix("Ablation: ")
+    return stats_table(f"Intervals: {name} ({method}, {level})", dotted, groups, by_mean=False)
 
 
 def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
@@ -405,7 +435,7 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
 
     def train_time(runs, v):
         wall, one_member = _wall(runs), _wall(ix.get("bagsac", "moderate",
-                                                     (("ensemble.num_members", 1),)))
+                                                     (("ensemble.num_members", 1),), PAPER_SEEDS))
         if wall is None:
             return NA_CELL
         ratio = f" ({wall / one_member:.2f}x N=1)" if one_member else ""
@@ -429,11 +459,13 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
         avg, std, top = paper.ABLATION_WARMUP[w]
         return [num(avg), num(std), NA_CELL, num(top)]
 
+    modes = (("none (vanilla SAC)", "sac"), ("fixed (lambda=0.1)", "gsac"),
+             ("threshold", "threshold"), ("adaptive (bagsac)", "bagsac"))
+
     def mode_table():
         rows = []
-        for label, m in (("none (vanilla SAC)", "sac"), ("fixed (lambda=0.1)", "gsac"),
-                         ("threshold", "threshold"), ("adaptive (bagsac)", "bagsac")):
-            runs = ix.get(m, "moderate")
+        for label, m in modes:
+            runs = ix.get(m, "moderate", (), PAPER_SEEDS)
             std = runs[0].within_std if len(runs) == 1 else seed_stats(runs)[1]
             avg, paper_std = paper.ABLATION_MODE[m]
             rows += compared([label], [num(seed_stats(runs)[0]), num(std),
@@ -443,37 +475,52 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
                      ["mode", "source", "last-5 avg", "std", "seeds"], rows,
                      "Paper: Table tab:ablation_mode.")
 
+    def mode_intervals():
+        return stats_table("Intervals: guidance mode (moderate)", "mode",
+                           {label: ix.get(m, "moderate", (), PAPER_SEEDS) for label, m in modes},
+                           by_mean=False)
+
+    markov = (("pomdp.mean_burst_length", 5.0), ("pomdp.occlusion_mode", "markov"))
+    occluded = ("bagsac", "bagsac-state", "linear")
+
     def occlusion_table():
-        markov = (("pomdp.mean_burst_length", 5.0), ("pomdp.occlusion_mode", "markov"))
-        rows = [[m, score_cell(ix.get(m, "severe")).text,
-                 score_cell(ix.get(m, "severe", markov)).text,
-                 activity_cell(ix.get(m, "severe")), activity_cell(ix.get(m, "severe", markov))]
-                for m in ("bagsac", "bagsac-state", "linear")]
+        rows = [[m, *[score_cell(ix.get(m, "severe", v, PAPER_SEEDS)).text for v in ((), markov)],
+                 *[activity_cell(ix.get(m, "severe", v, PAPER_SEEDS)) for v in ((), markov)]]
+                for m in occluded]
         return Table("Ablation: i.i.d. vs Markov occlusion (severe, mean burst 5 steps)",
                      ["method", "iid last-5", "markov last-5", "iid lambda-active steps",
                       "markov lambda-active steps"], rows, no_paper)
 
+    def occlusion_intervals():
+        return stats_table("Intervals: i.i.d. vs Markov occlusion (severe)", "method (occlusion)",
+                           {f"{m} ({name})": ix.get(m, "severe", v, PAPER_SEEDS)
+                            for m in occluded for name, v in (("iid", ()), ("markov", markov))},
+                           by_mean=False)
+
     no_paper = "The paper has no such ablation."
-    return [
-        lambda: ablation_table(
-            "Ablation: ensemble size", ix, "bagsac", "moderate", "ensemble.num_members",
-            (1, 3, 5, 7), {"params": params, "train time": train_time}, paper_ensemble,
-            "Paper: Table tab:ablation_ensemble (no std or seed count given)."),
-        lambda: ablation_table(
-            "Ablation: history length", ix, "bagsac", "moderate", "pomdp.history_length",
-            (1, 2, 3, 5), {"input dim": input_dim}, paper_history,
-            "Paper: Table tab:ablation_history (no std or seed count given)."),
-        lambda: ablation_table(
-            "Ablation: warmup", ix, "bagsac", "severe", "guidance.warmup_steps",
-            (800, 2000, 3000, 5000), {"best eval": best}, paper_warmup,
-            "Paper: Table tab:ablation_warmup, seed 42, runs separate from its multi-seed table "
-            "(its W=800 row is not its s42 bagsac score); here W=800 is the main bagsac run."),
-        lambda: ablation_table(
-            "Ablation: lambda_max", ix, "bagsac", "severe", "guidance.lambda_max",
-            (0.1, 0.25, 0.5, 1.0), note=no_paper),
-        mode_table,
-        occlusion_table,
-    ]
+    warmup_note = ("Paper: Table tab:ablation_warmup, seed 42, runs separate from its multi-seed "
+                   "table (its W=800 row is not its s42 bagsac score); here W=800 is the main "
+                   "bagsac run at the same seeds.")
+    # title, level, field, values, extra columns, the paper's cells, note
+    swept = (
+        ("Ablation: ensemble size", "moderate", "ensemble.num_members", (1, 3, 5, 7),
+         {"params": params, "train time": train_time}, paper_ensemble,
+         "Paper: Table tab:ablation_ensemble (no std or seed count given)."),
+        ("Ablation: history length", "moderate", "pomdp.history_length", (1, 2, 3, 5),
+         {"input dim": input_dim}, paper_history,
+         "Paper: Table tab:ablation_history (no std or seed count given)."),
+        ("Ablation: warmup", "severe", "guidance.warmup_steps", (800, 2000, 3000, 5000),
+         {"best eval": best}, paper_warmup, warmup_note),
+        ("Ablation: lambda_max", "severe", "guidance.lambda_max", (0.1, 0.25, 0.5, 1.0),
+         None, None, no_paper),
+    )
+    builders: list[Callable[[], Table]] = []
+    for title, level, dotted, values, extra, published, note in swept:
+        builders += [
+            lambda a=(title, ix, "bagsac", level, dotted, values, extra, published, note):
+                ablation_table(*a),
+            lambda a=(title, ix, "bagsac", level, dotted, values): ablation_intervals(*a)]
+    return builders + [mode_table, mode_intervals, occlusion_table, occlusion_intervals]
 
 
 def _wall(runs: list[Run]) -> float | None:

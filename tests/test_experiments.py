@@ -148,6 +148,20 @@ def test_ensemble_ablation_rows_with_params_and_relative_time(tmp_path):
     assert "| 5 (default) | Δ | -121.6 | n/a | n/a | n/a | n/a |" in text
 
 
+def test_ablation_rows_stand_on_the_ablation_seeds_with_intervals(tmp_path):
+    for seed, score in ((42, 100.0), (123, 120.0), (7, 80.0), (3, 500.0)):  # seed 3: not an ablation seed
+        write_run(tmp_path, "bagsac", "severe", seed, [score] * 5)
+    for seed, score in ((42, 50.0), (123, 70.0)):
+        write_run(tmp_path, "bagsac", "severe", seed, [score] * 5,
+                  overrides=(("guidance.warmup_steps", 2000),))
+    text = report(tmp_path, tmp_path / "o", plots=False)
+    assert "| 800 (default) | ours | 100.0 | 16.3 | 3 | 120.0 |" in text
+    assert "| 800 (default) | 3 | 100.0 | 16.3% | 80.0 | [80.0, 120.0] | 100.0 |" in text
+    assert "| 2000 | 2 | 60.0 | 16.7% | 50.0 | [50.0, 70.0] | 60.0 |" in text
+    assert "Intervals separate: 800 (default) > 2000." in text
+    assert "| bagsac | 4 | 200.0 |" in text  # the severe table keeps every seed
+
+
 def test_a_repeated_seed_counts_once_newest_first(tmp_path):
     write_run(tmp_path / "a", "gsac", "mild", 42, [10.0] * 5)
     time.sleep(0.05)
