@@ -44,7 +44,7 @@ from common.config import RunConfig, preset
 from common.algo.gru_sac import GRUSACLearner
 from common.algo.gsac import GSACLearner, to_tensors
 from common.algo.transitions import replay_columns
-from common.algo import manual_gsac
+from common.algo import losses, manual_gsac
 from common.algo.manual_gsac import ManualGradientGSACLearner
 from common.algo.ensemble import disagreement
 from common.algo.guidance import PerRowLambda
@@ -119,6 +119,32 @@ class MatmulReplay:
         return best
 
 
+def floor_seconds(cfg: RunConfig, operands: list[Operands], repeats: int = 5) -> float:
+    """A floor under one update's CPU seconds: each of its matmuls alone, repeated on operands
+    in cache (the best rate MKL gives that shape here), plus its Adam steps (the fused kernel
+    over each optimiser's parameters) and its Polyak step, on a fresh learner. The update does
+    all of these and more (activations, losses, masks), so none with this arithmetic is faster."""
+    def best_call(step: Callable[[], Any], calls: int = 20) -> float:
+        for _ in range(calls):
+            step()
+        best = float("inf")
+        for _ in range(repeats):
+            start = time.thread_time()
+            for _ in range(calls):
+                step()
+            best = min(best, (time.thread_time() - start) / calls)
+        return best
+
+    learner = ManualGradientGSACLearner(cfg)
+    steps = [lambda a=a, b=b: torch.mm(a, b) for a, b in MatmulReplay(operands).pairs]
+    for optimizer in learner.optimizers.values():
+        grads = [torch.full_like(p, 1e-3) for p in optimizer.params]
+        steps.append(lambda o=optimizer, g=grads: o.step(g))
+    steps.append(lambda: losses.polyak_update(learner.critic_target, learner.critic,
+                                              cfg.sac.tau))
+    return sum(best_call(step) for step in steps)
+
+
 def update_flops(update: Callable[[], Any]) -> float:
     """FLOPs of one update, forward and backward, as torch's flop counter counts them."""
     counter = FlopCounterMode(display=False)
@@ -171,6 +197,7 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
                 rounds[name].append(time_block(update, UPDATES_PER_BLOCK))
             bounds.append(flops["manual"] * replay.best_seconds(REPLAYS_PER_ROUND) / replay.flops)
             square_bounds.append(flops["manual"] * square.best_seconds(REPLAYS_PER_ROUND) / square.flops)
+        floor_s = floor_seconds(cfg, shapes.operands)
     finally:
         torch.set_num_threads(threads)
 
@@ -198,6 +225,9 @@ def measure(method: str, batch: int = 256, repeats: int = 15) -> dict[str, Any]:
         "sgemm_gflop_per_s": peak / 1e9,
         "compute_bound_ms": bound_s * 1e3,
         "sgemm_1024_gflop_per_s": flops["manual"] / statistics.median(square_bounds) / 1e9,
+        # the most of the square bound any update of this arithmetic could reach here
+        "floor_ms": floor_s * 1e3,
+        "floor_square_fraction": statistics.median(square_bounds) / floor_s,
     }
 
 
@@ -292,7 +322,9 @@ def print_table(results: list[dict[str, Any]]) -> None:
     for r in results:
         print(f"{r['method']}: sgemm on the manual update's {r['matmuls_per_update']} matmul shapes "
               f"{r['sgemm_gflop_per_s']:.0f} GFLOP/s -> compute bound {r['compute_bound_ms']:.2f} ms; "
-              f"a 1024^3 sgemm {r['sgemm_1024_gflop_per_s']:.0f} GFLOP/s")
+              f"a 1024^3 sgemm {r['sgemm_1024_gflop_per_s']:.0f} GFLOP/s; floor (each matmul in "
+              f"cache, Adam, Polyak) {r['floor_ms']:.2f} ms = {r['floor_square_fraction']:.0%} "
+              f"of the square bound at most")
 
 
 def composition(method: str = "bagsac", batch: int = 256, updates: int = 50) -> dict[str, float]:
