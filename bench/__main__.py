@@ -88,7 +88,9 @@ def bench_update(args: argparse.Namespace) -> dict:
               f"({r['sgemm_gflop_per_s']:.0f} GFLOP/s sgemm), compiled at "
               f"{r['paths']['compiled']['compute_bound_fraction']:.0%} of it; "
               f"{r['paths']['compiled']['square_bound_fraction']:.0%} of the bound at a 1024^3 "
-              f"sgemm's {r['sgemm_1024_gflop_per_s']:.0f} GFLOP/s", flush=True)
+              f"sgemm's {r['sgemm_1024_gflop_per_s']:.0f} GFLOP/s, where its matmuls in cache "
+              f"with its Adam and Polyak steps alone reach {r['floor_square_fraction']:.0%}",
+              flush=True)
     return rows
 
 
