@@ -433,13 +433,14 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
     def params(runs, v):
         return Cell(f"+{ensemble_params(runs[0].cfg) / 1000:.0f}K" if runs else NA)
 
-    def train_time(runs, v):
-        wall, one_member = _wall(runs), _wall(ix.get("bagsac", "moderate",
-                                                     (("ensemble.num_members", 1),), PAPER_SEEDS))
-        if wall is None:
-            return NA_CELL
-        ratio = f" ({wall / one_member:.2f}x N=1)" if one_member else ""
-        return Cell(f"{wall:.0f} s{ratio}")
+    def against_one_member(seconds: Callable[[list[Run]], float | None]) -> Extra:
+        def cell(runs, v):
+            mine = seconds(runs)
+            one = seconds(ix.get("bagsac", "moderate", (("ensemble.num_members", 1),), PAPER_SEEDS))
+            if mine is None:
+                return NA_CELL
+            return Cell(f"{mine:.0f} s" + (f" ({mine / one:.2f}x N=1)" if one else ""))
+        return cell
 
     def best(runs, v):
         return num(max(e["mean_return"] for r in runs for e in r.evals) if runs else None)
@@ -449,7 +450,8 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
 
     def paper_ensemble(n):
         avg, kparams, time = paper.ABLATION_ENSEMBLE[n]
-        return [num(avg), NA_CELL, NA_CELL, Cell(f"+{kparams}K"), Cell(f"{time:.2f}x N=1")]
+        return [num(avg), NA_CELL, NA_CELL, Cell(f"+{kparams}K"), Cell(f"{time:.2f}x N=1"),
+                NA_CELL]
 
     def paper_history(k):
         avg, dim = paper.ABLATION_HISTORY[k]
@@ -504,8 +506,10 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
     # title, level, field, values, extra columns, the paper's cells, note
     swept = (
         ("Ablation: ensemble size", "moderate", "ensemble.num_members", (1, 3, 5, 7),
-         {"params": params, "train time": train_time}, paper_ensemble,
-         "Paper: Table tab:ablation_ensemble (no std or seed count given)."),
+         {"params": params, "train time": against_one_member(_wall),
+          "ensemble CPU": against_one_member(_ensemble_cpu)}, paper_ensemble,
+         "Paper: Table tab:ablation_ensemble (no std or seed count given). In the cluster the "
+         "ensemble runs beside the learner, so its CPU, not the train time, shows what N costs."),
         ("Ablation: history length", "moderate", "pomdp.history_length", (1, 2, 3, 5),
          {"input dim": input_dim}, paper_history,
          "Paper: Table tab:ablation_history (no std or seed count given)."),
@@ -526,6 +530,13 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
 def _wall(runs: list[Run]) -> float | None:
     walls = [r.summary.get("train_seconds") for r in runs if r.summary.get("train_seconds")]
     return float(np.mean(walls)) if walls else None
+
+
+def _ensemble_cpu(runs: list[Run]) -> float | None:
+    """The ensemble service's CPU seconds over the run, mean over seeds (cluster runs only)."""
+    cpu = [p["ensemble-0"]["cpu_s"] for r in runs
+           if "ensemble-0" in (p := r.summary.get("cpu", {}).get("processes", {}))]
+    return float(np.mean(cpu)) if cpu else None
 
 
 def tables_for(ix: Index) -> list[Table]:

@@ -59,7 +59,7 @@ def test_a_grid_runs_with_the_update_asked_for():
 def write_run(root: Path, method: str, level: str, seed: int, returns, collisions=None,
               lambdas=None, steps=15_000, finished=True, overrides=(), train_seconds=None,
               log_every=None, status=None, us=None, calibration=(0.05, 0.5), spells=None,
-              onsets=None) -> Path:
+              onsets=None, ensemble_cpu=None) -> Path:
     """A synthetic run directory: serial, or cluster-style (a step record every `log_every`
     env steps, no serial.rrd) when `log_every` is given; `us` are the steps' u_t; `spells`
     every eval's, `onsets` the run's onsets.json."""
@@ -88,7 +88,9 @@ def write_run(root: Path, method: str, level: str, seed: int, returns, collision
         (run_dir / "onsets.json").write_text(json.dumps(onsets))
     if finished:
         summary = {"run_id": cfg.run_id, "train_seconds": train_seconds,
-                   **({"status": status} if status else {})}
+                   **({"status": status} if status else {}),
+                   **({"cpu": {"processes": {"ensemble-0": {"cpu_s": ensemble_cpu}}}}
+                      if ensemble_cpu else {})}
         lines.append({"kind": "summary", "env_step": steps, "wall": 0, **summary})
         (run_dir / "summary.json").write_text(json.dumps(summary))
     (run_dir / "metrics.jsonl").write_text("\n".join(json.dumps(x) for x in lines) + "\n")
@@ -135,17 +137,17 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
 
 
 def test_ensemble_ablation_rows_with_params_and_relative_time(tmp_path):
-    for n, seconds in ((1, 100.0), (5, 125.0)):
+    for n, seconds, cpu in ((1, 100.0, 20.0), (5, 125.0, 50.0)):
         write_run(tmp_path, "bagsac", "moderate", 42, [float(n)] * 5,
                   overrides=(("ensemble.num_members", n),) if n != 5 else (),
-                  train_seconds=seconds)
+                  train_seconds=seconds, ensemble_cpu=cpu)
     text = report(tmp_path, tmp_path / "o", plots=False)
     # 5 members of 77 -> 64 -> 64 -> 25: 10,777 parameters each
-    assert "| 5 (default) | ours | 5.0 | 0.0 | 1 | +54K | 125 s (1.25x N=1) |" in text
-    assert "| 1 | ours | 1.0 | 0.0 | 1 | +11K | 100 s (1.00x N=1) |" in text
-    assert "| 7 | ours | n/a | n/a | n/a | n/a | n/a |" in text
-    assert "| 5 (default) | paper | 126.6 | n/a | n/a | +82K | 1.25x N=1 |" in text
-    assert "| 5 (default) | Δ | -121.6 | n/a | n/a | n/a | n/a |" in text
+    assert "| 5 (default) | ours | 5.0 | 0.0 | 1 | +54K | 125 s (1.25x N=1) | 50 s (2.50x N=1) |" in text
+    assert "| 1 | ours | 1.0 | 0.0 | 1 | +11K | 100 s (1.00x N=1) | 20 s (1.00x N=1) |" in text
+    assert "| 7 | ours | n/a | n/a | n/a | n/a | n/a | n/a |" in text
+    assert "| 5 (default) | paper | 126.6 | n/a | n/a | +82K | 1.25x N=1 | n/a |" in text
+    assert "| 5 (default) | Δ | -121.6 | n/a | n/a | n/a | n/a | n/a |" in text
 
 
 def test_ablation_rows_stand_on_the_ablation_seeds_with_intervals(tmp_path):
