@@ -413,8 +413,11 @@ def ablation_table(title: str, ix: Index, method: str, level: str, dotted: str, 
         ours = [num(mean), num(std), Cell(str(len(runs)) if runs else NA)] + \
             [f(runs, v) for f in extra.values()]
         label = [ablation_label(method, dotted, v)]
-        rows += compared(label, ours, published(v)) if published else [label + ["ours"] + [
-            c.text for c in ours]]
+        if published:
+            theirs = published(v)
+            rows += compared(label, ours, theirs + [NA_CELL] * (len(ours) - len(theirs)))
+        else:
+            rows.append(label + ["ours"] + [c.text for c in ours])
     return Table(f"{title} ({method}, {level})", [dotted, "source", "last-5 avg", "std", "seeds",
                                                  *extra], rows, note)
 
@@ -445,13 +448,18 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
     def best(runs, v):
         return num(max(e["mean_return"] for r in runs for e in r.evals) if runs else None)
 
+    def active(runs, v):
+        return Cell(activity_cell(runs))
+
+    def mean_lambda(runs, v):
+        return num(mean_lambda_after_warmup(runs), 3)
+
     def input_dim(runs, v):
         return Cell(str(25 * int(v)))
 
     def paper_ensemble(n):
         avg, kparams, time = paper.ABLATION_ENSEMBLE[n]
-        return [num(avg), NA_CELL, NA_CELL, Cell(f"+{kparams}K"), Cell(f"{time:.2f}x N=1"),
-                NA_CELL]
+        return [num(avg), NA_CELL, NA_CELL, Cell(f"+{kparams}K"), Cell(f"{time:.2f}x N=1")]
 
     def paper_history(k):
         avg, dim = paper.ABLATION_HISTORY[k]
@@ -520,11 +528,23 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
     )
     builders: list[Callable[[], Table]] = []
     for title, level, dotted, values, extra, published, note in swept:
+        extra = {**(extra or {}), "lambda-active steps": active, "mean lambda_t": mean_lambda}
         builders += [
             lambda a=(title, ix, "bagsac", level, dotted, values, extra, published, note):
                 ablation_table(*a),
             lambda a=(title, ix, "bagsac", level, dotted, values): ablation_intervals(*a)]
     return builders + [mode_table, mode_intervals, occlusion_table, occlusion_intervals]
+
+
+def mean_lambda_after_warmup(runs: list[Run]) -> float | None:
+    """lambda_t's mean over each run's trace after its warmup, mean over seeds."""
+    means = []
+    for r in runs:
+        trace = r.column("lambda")
+        after = trace[trace[:, 0] > r.cfg.guidance.warmup_steps, 1]
+        if after.size:
+            means.append(after.mean())
+    return float(np.mean(means)) if means else None
 
 
 def _wall(runs: list[Run]) -> float | None:

@@ -151,13 +151,16 @@ def test_ensemble_ablation_rows_with_params_and_relative_time(tmp_path):
 
 
 def test_ablation_rows_stand_on_the_ablation_seeds_with_intervals(tmp_path):
+    # after the warmup (800 steps at 0.5), 100 steps at 0.01 and 100 at 0.21: a mean of 0.11
+    lambdas = [0.5] * 801 + [0.01] * 100 + [0.21] * 100
     for seed, score in ((42, 100.0), (123, 120.0), (7, 80.0), (3, 500.0)):  # seed 3: not an ablation seed
-        write_run(tmp_path, "bagsac", "severe", seed, [score] * 5)
+        write_run(tmp_path, "bagsac", "severe", seed, [score] * 5, lambdas=lambdas)
     for seed, score in ((42, 50.0), (123, 70.0)):
         write_run(tmp_path, "bagsac", "severe", seed, [score] * 5,
                   overrides=(("guidance.warmup_steps", 2000),))
     text = report(tmp_path, tmp_path / "o", plots=False)
-    assert "| 800 (default) | ours | 100.0 | 16.3 | 3 | 120.0 |" in text
+    assert "| 800 (default) | ours | 100.0 | 16.3 | 3 | 120.0 | 901 (90.0%) | 0.110 |" in text
+    assert "| 2000 | ours | 60.0 | 10.0 | 2 | 70.0 | n/a | n/a |" in text
     assert "| 800 (default) | 3 | 100.0 | 16.3% | 80.0 | [80.0, 120.0] | 100.0 |" in text
     assert "| 2000 | 2 | 60.0 | 16.7% | 50.0 | [50.0, 70.0] | 60.0 |" in text
     assert "Intervals separate: 800 (default) > 2000." in text
