@@ -203,7 +203,8 @@ def test_plots_leave_out_panels_without_data(tmp_path):
 
 
 def test_every_plot_has_titles_units_and_a_legend_off_the_data(tmp_path):
-    from experiments.report import Index, figure, learning_curves, trace_series
+    from experiments.plots import figure, learning_curves, trace_series
+    from experiments.tables import Index
     from experiments.runs import scan
     write_run(tmp_path, "bagsac", "mild", 42, [10.0, 20.0, 30.0], lambdas=[0.5, 0.3, 0.1])
     write_run(tmp_path, "sac", "mild", 42, [5.0, 15.0, 25.0])

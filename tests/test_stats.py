@@ -33,7 +33,7 @@ def test_only_separated_intervals_are_ranked():
 def test_trace_bins_pool_every_seed_into_median_and_p10_p90():
     from types import SimpleNamespace
 
-    from experiments.report import BINS, binned
+    from experiments.plots import BINS, binned
 
     steps = np.arange(1000, dtype=float)
     seeds = [SimpleNamespace(column=lambda name, k=k: np.stack([steps, steps % 10 + k], axis=1))

@@ -1,0 +1,353 @@
+"""The report's tables (experiments.report): cells and their Markdown and CSV, the index of
+runs by cell, and the main, multi-seed, interval, collision, disagreement, λ_t-activity,
+driving, blind-spell and memory tables."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from experiments import paper
+from experiments.grids import ALL_METHODS, CLAIMS_METHODS, PAPER_LEVELS, PAPER_SEEDS
+from experiments.runs import LAST_N, LambdaActivity, Run
+from experiments.stats import cell_stats, ranking_note
+
+NA = "n/a"
+
+
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A table cell: its text, and the number a Δ is taken of (None: no Δ for this cell)."""
+
+    text: str
+    value: float | None = None
+
+
+NA_CELL = Cell(NA)
+
+
+@dataclass
+class Table:
+    title: str
+    header: list[str]
+    rows: list[list[str]]
+    note: str = ""
+    runs: list[str] = field(default_factory=list)  # ids of the runs the cells came from
+
+    def markdown(self) -> str:
+        lines = [f"### {self.title}", ""]
+        if self.note:
+            lines += [self.note, ""]
+        lines.append("| " + " | ".join(self.header) + " |")
+        lines.append("|" + "---|" * len(self.header))
+        lines += ["| " + " | ".join(row) + " |" for row in self.rows]
+        lines += ["", f"Runs ({len(self.runs)}): {', '.join(self.runs) if self.runs else 'none'}"]
+        return "\n".join(lines) + "\n"
+
+    def write_csv(self, path: Path) -> None:
+        with path.open("w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(self.header)
+            writer.writerows(self.rows)
+
+
+def fmt(x: float | None, digits: int = 1, suffix: str = "") -> str:
+    return NA if x is None or not np.isfinite(x) else f"{x:.{digits}f}{suffix}"
+
+
+def num(x: float | None, digits: int = 1, suffix: str = "") -> Cell:
+    """A number's cell; its value takes part in Δ."""
+    return Cell(fmt(x, digits, suffix), x if x is not None and np.isfinite(x) else None)
+
+
+def compared(label: list[str], ours: list[Cell], theirs: list[Cell]) -> list[list[str]]:
+    """Rows `ours` and `paper` under `label`, and `Δ` (ours - paper) where a column has both."""
+    deltas = [None if o.value is None or t.value is None else o.value - t.value
+              for o, t in zip(ours, theirs)]
+    rows = [label + ["ours"] + [c.text for c in ours], label + ["paper"] + [c.text for c in theirs]]
+    if any(d is not None for d in deltas):
+        rows.append(label + ["Δ"] + [NA if d is None else f"{d:+.1f}" for d in deltas])
+    return rows
+
+
+class Index:
+    """Runs of one setting, found by (method, level, variant); remembers which runs it handed
+    out since the last `take_used`, so each table can name its runs."""
+
+    def __init__(self, runs: list[Run]):
+        self.groups: dict[tuple, list[Run]] = defaultdict(list)
+        self.repeats: list[str] = []  # run ids left out: an older run of the same cell and seed
+        self.used: set[str] = set()
+        newest: dict[tuple, Run] = {}
+        for r in sorted(runs, key=lambda r: r.made):
+            key = (r.method, r.level, r.variant, r.seed)
+            if key in newest:
+                self.repeats.append(newest[key].run_id)
+            newest[key] = r
+        for r in newest.values():
+            self.groups[(r.method, r.level, r.variant)].append(r)
+        for group in self.groups.values():
+            group.sort(key=lambda r: seed_order(r.seed))
+
+    @property
+    def methods(self) -> list[str]:
+        """The paper's methods and this project's, then those of the claims grid that ran."""
+        extra = [m for m in CLAIMS_METHODS if m not in ALL_METHODS
+                 and any(key[0] == m for key in self.groups)]
+        return list(ALL_METHODS) + extra
+
+    @property
+    def levels(self) -> list[str]:
+        """The paper's levels, then blackout where it ran."""
+        ran = {key[1] for key in self.groups}
+        return list(PAPER_LEVELS) + [lv for lv in ("blackout",) if lv in ran]
+
+    def get(self, method: str, level: str, variant: tuple = (),
+            seeds: tuple[int, ...] | None = None) -> list[Run]:
+        """The runs of one cell, of `seeds` only where given."""
+        runs = [r for r in self.groups.get((method, level, tuple(variant)), [])
+                if seeds is None or r.seed in seeds]
+        self.used.update(r.run_id for r in runs)
+        return runs
+
+    def variants(self, method: str, level: str) -> list[tuple]:
+        """The variants with runs of `method` at `level`, the preset's (()) first."""
+        return sorted((v for m, lv, v in self.groups if (m, lv) == (method, level)),
+                      key=lambda v: (v != (), repr(v)))
+
+    def take_used(self) -> list[str]:
+        used, self.used = sorted(self.used), set()
+        return used
+
+
+def seed_order(seed: int) -> tuple[int, int]:
+    return (PAPER_SEEDS.index(seed) if seed in PAPER_SEEDS else len(PAPER_SEEDS), seed)
+
+
+def seed_stats(runs: list[Run]) -> tuple[float | None, float | None]:
+    scores = [r.score for r in runs if r.score is not None]
+    if not scores:
+        return None, None
+    return float(np.mean(scores)), float(np.std(scores))
+
+
+def seeds_text(n: int) -> str:
+    return f"{n} seed{'s' if n > 1 else ''}"
+
+
+def score_cell(runs: list[Run]) -> Cell:
+    """`mean ± std (n seeds)`: cross-seed std where there are seeds, else within-run std."""
+    if not runs:
+        return NA_CELL
+    mean, std = seed_stats(runs)
+    if len(runs) == 1:
+        std = runs[0].within_std
+    n_evals = min(len(r.evals) for r in runs)
+    evals = "" if n_evals >= LAST_N else f", last {n_evals} evals"
+    return Cell(f"{fmt(mean)} ± {fmt(std)} ({seeds_text(len(runs))}{evals})", mean)
+
+
+def paper_score(score: paper.Score | None) -> Cell:
+    if score is None:
+        return NA_CELL
+    return Cell(f"{score.mean:.1f} ± {score.std:.1f} ({seeds_text(score.seeds)})", score.mean)
+
+
+def mean_last(runs: list[Run], key: str) -> float | None:
+    values = [np.mean(r.last(key)) for r in runs if r.last(key)]
+    return float(np.mean(values)) if values else None
+
+
+def percent(x: float | None) -> float | None:
+    return None if x is None else 100 * x
+
+
+def main_table(ix: Index, methods, levels) -> Table:
+    rows = [row for m in methods for row in compared(
+        [m], [score_cell(ix.get(m, lv)) for lv in levels],
+        [paper_score(paper.MAIN.get((m, lv))) for lv in levels])]
+    return Table("Main results (last-5 eval average ± std)", ["method", "source", *levels], rows,
+                 "± is the cross-seed std with several seeds, the std over the last 5 evaluations "
+                 "with one (the paper's mild/moderate sac, gsac and bagsac are seed 42 only). "
+                 "Paper: Table tab:main_results; Δ compares the means.")
+
+
+def stats_table(title: str, label: str, groups: dict[str, list[Run]], by_mean: bool = True) -> Table:
+    """Each group's per-seed scores: the paper's mean, CV and worst seed, with a 95% bootstrap
+    interval of the mean and the IQM (experiments.stats); overlapping intervals are not ranked.
+    Rows run from the highest mean down (`by_mean`) or in the groups' order."""
+    cells = {name: c for name, runs in groups.items()
+             if (c := cell_stats([r.score for r in runs])) is not None}
+    order = sorted(cells.items(), key=lambda kv: -kv[1].mean) if by_mean else cells.items()
+    rows = [[name, str(c.n), fmt(c.mean), fmt(percent(c.cv), 1, "%"), fmt(c.worst),
+             NA if c.low is None else f"[{c.low:.1f}, {c.high:.1f}]", fmt(c.iqm)]
+            for name, c in order]
+    return Table(title, [label, "seeds", "mean", "CV", "worst seed", "95% CI of the mean", "IQM"],
+                 rows, "CI: percentile bootstrap over seeds (10,000 resamples); IQM: the mean of "
+                 "the middle half of seeds. " + ranking_note(cells))
+
+
+def intervals_table(ix: Index, methods, level: str) -> Table:
+    """Each method's seeds at `level`, with intervals (`stats_table`)."""
+    return stats_table(f"Intervals ({level}, last-5 eval average per seed)", "method",
+                       {m: ix.get(m, level) for m in methods})
+
+
+def spells_cell(runs: list[Run], kind: str) -> str:
+    """Reward per step and crashes per evaluation inside (`blind`) or outside (`clear`) blind
+    spells over the last evaluations, mean over seeds; share of steps in them."""
+    rows = [e["spells"] for r in runs for e in r.evals[-LAST_N:] if e.get("spells")]
+    if not rows:
+        return NA
+    steps = sum(s[f"{kind}_steps"] for s in rows)
+    total = sum(s["blind_steps"] + s["clear_steps"] for s in rows)
+    reward = sum(s[f"{kind}_reward_per_step"] * s[f"{kind}_steps"] for s in rows) / max(steps, 1)
+    crashes = float(np.mean([s[f"{kind}_crashes"] for s in rows]))
+    return f"{reward:.3f}/step, {crashes:.2f} crashes, {100 * steps / max(total, 1):.0f}% of steps"
+
+
+def memory_table(ix: Index, levels) -> Table:
+    """No teacher, three memories: o_t alone (sac), a window of K = 3 observations (sac, K=3)
+    and GRU-SAC's recurrent state; mean and 95% interval over seeds per level."""
+    kinds = (("sac, o_t only (K=1)", "sac", ()), ("sac, K=3 window", "sac", (("pomdp.history_length", 3),)),
+             ("gru-sac, GRU state", "gru-sac", ()))
+    rows = []
+    for label, method, variant in kinds:
+        cells = []
+        for lv in levels:
+            c = cell_stats([r.score for r in ix.get(method, lv, variant)])
+            cells.append(NA if c is None else f"{c.mean:.1f}" + (
+                "" if c.low is None else f" [{c.low:.1f}, {c.high:.1f}]") + f" ({seeds_text(c.n)})")
+        rows.append([label] + cells)
+    return Table("Memory without a teacher: o_t, a K=3 window, a GRU (last-5 eval average)",
+                 ["memory", *levels], rows, "Mean over seeds [95% bootstrap interval]; "
+                 "overlapping intervals are not a ranking.")
+
+
+def spells_table(ix: Index, methods) -> Table:
+    rows = [[m, spells_cell(ix.get(m, "blackout"), "blind"), spells_cell(ix.get(m, "blackout"), "clear")]
+            for m in methods if ix.get(m, "blackout")]
+    return Table("Blind spells (blackout): inside and outside them (last-5 evals)",
+                 ["method", "in blind spells", "in clear spells"], rows,
+                 "Reward per step pooled over every evaluation step; crashes per evaluation of "
+                 "5 episodes. The paper has no such POMDP.")
+
+
+def post_warmup_u(runs: list[Run]) -> float | None:
+    """The median u_t after the warmup, every seed's trace pooled."""
+    values = [r.column("u") for r in runs]
+    kept = [v[v[:, 0] >= r.cfg.guidance.warmup_steps, 1] for r, v in zip(runs, values) if len(v)]
+    kept = np.concatenate(kept) if kept else np.empty(0)
+    return float(np.median(kept)) if kept.size else None
+
+
+def disagreement_table(ix: Index, levels) -> Table:
+    """The paper's "lower disagreement than GSAC (~3x gap under severe)": gsac's median u_t
+    after the warmup over bagsac's, per level."""
+    rows = []
+    for lv in levels:
+        gsac, bagsac = post_warmup_u(ix.get("gsac", lv)), post_warmup_u(ix.get("bagsac", lv))
+        ratio = gsac / bagsac if gsac is not None and bagsac else None
+        rows.append([lv, NA if gsac is None else f"{gsac:.3g}", NA if bagsac is None else f"{bagsac:.3g}",
+                     fmt(ratio, 2, "x")])
+    return Table("Ensemble disagreement after the warmup: gsac against bagsac",
+                 ["level", "gsac median u_t", "bagsac median u_t", "gsac / bagsac"], rows,
+                 "u_t in observation units², every seed's trace pooled. Paper: Fig. "
+                 "fig:uncertainty, bagsac lower across all conditions, a ~3x gap under severe.")
+
+
+def multiseed_table(ix: Index, methods, level: str) -> Table:
+    has_paper = level == paper.MULTISEED_LEVEL
+    theirs = {s for row in paper.MULTISEED.values() for s in row.per_seed} if has_paper else set()
+    seeds = sorted({r.seed for m in methods for r in ix.get(m, level)} | theirs, key=seed_order)
+    rows = []
+    for m in methods:
+        runs = {r.seed: r for r in ix.get(m, level)}
+        mean, std = seed_stats(list(runs.values()))
+        scores = [r.score for r in runs.values() if r.score is not None]
+        several = len(scores) > 1  # CV and worst seed need two seeds
+        ours = [num(runs[s].score) if s in runs else NA_CELL for s in seeds] + [
+            num(mean), num(100 * std / mean if several and mean else None),
+            num(min(scores) if several else None)]
+        if not has_paper:
+            rows.append([m, "ours"] + [c.text for c in ours])
+            continue
+        p = paper.MULTISEED.get(m)
+        published = [num(p.per_seed.get(s)) for s in seeds] + [num(p.mean), num(p.cv), num(p.min)] \
+            if p else [NA_CELL] * (len(seeds) + 3)
+        rows += compared([m], ours, published)
+    note = ("Paper: Table tab:multiseed; Δ of CV in percentage points." if has_paper else
+            "The paper's per-seed table is severe only (its means at this level are in the main "
+            "table).")
+    return Table(f"Multi-seed, {level} (last-5 per seed)",
+                 ["method", "source", *[f"s{s}" for s in seeds], "mean", "CV %", "min"], rows, note)
+
+
+def collision_table(ix: Index, methods, levels) -> Table:
+    rows = []
+    for m in methods:
+        ours = [num(percent(mean_last(ix.get(m, lv), "collision_rate")), 1, "%") for lv in levels]
+        theirs = [num(percent(paper.COLLISION.get((m, lv))), 1, "%") for lv in levels]
+        rows += compared([m], ours, theirs)
+    return Table("Collision rate (last-5 evals)", ["method", "source", *levels], rows,
+                 "Paper: Sec. 4.2 text, fixed lambda=0.01 only; Δ in percentage points.")
+
+
+def activity_text(a: LambdaActivity) -> str:
+    return f"{'~' if a.scaled else ''}{a.count:.0f} ({100 * a.share:.1f}%)"
+
+
+def variant_text(variant: tuple) -> str:
+    return ", ".join(f"{k.split('.')[-1]}={v}" for k, v in variant) or "preset"
+
+
+def activity_table(ix: Index, methods, levels) -> Table:
+    rows = []
+    for m in methods:
+        for lv in levels:
+            for variant in ix.variants(m, lv):
+                for r in ix.get(m, lv, variant):
+                    a = r.activity
+                    p = None if variant else paper.LAMBDA_ACTIVITY.get((m, lv, r.seed))
+                    how = NA if a is None else (f"scaled ({a.active_records} of {a.records} "
+                                                f"records)" if a.scaled else "exact")
+                    delta = NA if a is None or p is None else f"{100 * (a.share - p.share):+.1f}"
+                    rows.append([m, lv, variant_text(variant), f"s{r.seed}",
+                                 activity_text(a) if a else NA, how,
+                                 f"~{p.count:.0f} ({100 * p.share:.1f}%)" if p else NA, delta])
+    return Table("Steps with lambda_t > lambda_min + 0.01 (count, % of the run), per run",
+                 ["method", "level", "variant", "seed", "ours", "counted", "paper",
+                  "Δ share (pp)"], rows,
+                 "Exact: serial run, one step record per env step. Scaled (~): cluster run, one "
+                 "record every train.log_every updates, count = share of records x run length. "
+                 "Paper: Sec. 4.4 text (severe: seed 42; mild/moderate: seed not named), for "
+                 "the preset only.")
+
+
+def activity_cell(runs: list[Run]) -> str:
+    """Mean count and share over the runs' seeds (~ if any is scaled)."""
+    acts = [r.activity for r in runs if r.activity is not None]
+    if not acts:
+        return NA
+    mark = "~" if any(a.scaled for a in acts) else ""
+    return (f"{mark}{np.mean([a.count for a in acts]):.0f} "
+            f"({100 * np.mean([a.share for a in acts]):.1f}%)")
+
+
+def per_level_table(title: str, ix: Index, methods, levels,
+                    cell: Callable[[list[Run]], str], note: str = "") -> Table:
+    rows = [[m] + [cell(ix.get(m, lv)) if ix.get(m, lv) else NA for lv in levels] for m in methods]
+    return Table(title, ["method", *levels], rows, note)
+
+
+def driving_cell(runs: list[Run]) -> str:
+    return (f"{fmt(mean_last(runs, 'mean_speed'))} m/s, "
+            f"{fmt(percent(mean_last(runs, 'collision_rate')))}%, "
+            f"{fmt(mean_last(runs, 'mean_abs_jerk'), 2)} m/s³")
