@@ -16,7 +16,9 @@ and the fraction of it each path reaches (bound / CPU time per update). The repl
 every round beside the updates (best of 3), and the fraction is the median of the rounds'
 ratios, so that a drift of the machine's speed moves both sides of it alike. A second bound
 takes the rate of a 1024^3 sgemm, timed the same way (`square_bound_fraction`): square
-matmuls run nearer the machine's peak than the update's 256-row shapes.
+matmuls run nearer the machine's peak than the update's 256-row shapes. A floor under the
+update (`floor_seconds`: its matmuls each in cache, its Adam and Polyak steps) says how much
+of the square bound an update running these matmuls could reach at most.
 
 `python -m bench.update` prints a table and writes bench-results/update.json;
 `python -m bench.update --composition` says where the compiled update's CPU goes.
@@ -123,7 +125,7 @@ def floor_seconds(cfg: RunConfig, operands: list[Operands], repeats: int = 5) ->
     """A floor under one update's CPU seconds: each of its matmuls alone, repeated on operands
     in cache (the best rate MKL gives that shape here), plus its Adam steps (the fused kernel
     over each optimiser's parameters) and its Polyak step, on a fresh learner. The update does
-    all of these and more (activations, losses, masks), so none with this arithmetic is faster."""
+    all of these and more (activations, losses, masks), so none that runs these matmuls is faster."""
     def best_call(step: Callable[[], Any], calls: int = 20) -> float:
         for _ in range(calls):
             step()
