@@ -4,6 +4,7 @@ ablation's intervals."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -12,10 +13,10 @@ from common.config import RunConfig, preset
 from common.env.spec import dims as env_dims
 from experiments import paper
 from experiments.grids import PAPER_SEEDS
-from experiments.runs import Run
+from experiments.runs import ACTIVE_MARGIN, Run
 from experiments.tables import (
-    Cell, Index, NA, NA_CELL, Table, activity_cell, compared, num, score_cell, seed_stats,
-    stats_table)
+    Cell, Index, NA, NA_CELL, Table, activity_cell, compared, fmt, num, percent, score_cell,
+    seed_stats, stats_table)
 
 
 def ensemble_params(cfg: RunConfig) -> int:
@@ -71,6 +72,42 @@ def ablation_intervals(title: str, ix: Index, method: str, level: str, dotted: s
               for v in values}
     name = title.removeprefix("Ablation: ")
     return stats_table(f"Intervals: {name} ({method}, {level})", dotted, groups, by_mean=False)
+
+
+PER_SEED_NOTE = (
+    "Each run of the ablation, from its committed trace after the warmup: the share of steps "
+    "with lambda_t > lambda_min + 0.01 (active) and with lambda_t >= lambda_max - 0.01 (at "
+    "lambda_max), lambda_t's mean, the median u_t; u_lo and u_hi: the warmup's calibration "
+    "(Eq. 5). Collisions: over the last-5 evaluations.")
+
+
+def significant(x: float | None) -> str:
+    """3 significant digits: u_t's scale differs by target and level, and the compact trace
+    keeps 4, so a report from compact results reads the same as one from the full runs."""
+    return NA if x is None else f"{x:.3g}"
+
+
+def ablation_per_seed(title: str, ix: Index, method: str, level: str, dotted: str,
+                      values) -> Table:
+    """One row per run of an ablation: its score, crashes and guidance after the warmup."""
+    rows = []
+    for v in values:
+        for r in ix.get(method, level, ablation_variant(method, dotted, v), PAPER_SEEDS):
+            a = after_warmup(r)
+            guidance = ([fmt(100 * a.active, 1, "%"), fmt(100 * a.at_max, 1, "%"),
+                         fmt(a.mean_lambda, 3), significant(a.median_u), significant(a.u_lo),
+                         significant(a.u_hi)] if a else [NA] * 6)
+            collisions = r.last("collision_rate")
+            rows.append([ablation_label(method, dotted, v), f"s{r.seed}", fmt(r.score),
+                         fmt(r.within_std),
+                         fmt(percent(float(np.mean(collisions)) if collisions else None), 1, "%"),
+                         fmt(max(e["mean_return"] for e in r.evals) if r.evals else None),
+                         *guidance])
+    name = title.removeprefix("Ablation: ")
+    return Table(f"Per seed: {name} ({method}, {level})",
+                 [dotted, "seed", "last-5 avg", "last-5 std", "collisions", "best eval",
+                  "lambda active", "at lambda_max", "mean lambda_t", "median u_t", "u_lo", "u_hi"],
+                 rows, PER_SEED_NOTE)
 
 
 def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
@@ -173,18 +210,47 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
         builders += [
             lambda a=(title, ix, "bagsac", level, dotted, values, extra, published, note):
                 ablation_table(*a),
-            lambda a=(title, ix, "bagsac", level, dotted, values): ablation_intervals(*a)]
+            lambda a=(title, ix, "bagsac", level, dotted, values): ablation_intervals(*a),
+            lambda a=(title, ix, "bagsac", level, dotted, values): ablation_per_seed(*a)]
     return builders + [mode_table, mode_intervals, occlusion_table, occlusion_intervals]
+
+
+@dataclass(frozen=True)
+class AfterWarmup:
+    """One run's guidance over its committed trace after the warmup."""
+
+    active: float  # share of steps with lambda_t > lambda_min + ACTIVE_MARGIN
+    at_max: float  # share with lambda_t >= lambda_max - ACTIVE_MARGIN
+    mean_lambda: float
+    median_u: float | None
+    u_lo: float | None  # the warmup's calibration (Eq. 5); None where the mode has none
+    u_hi: float | None
+
+
+def after_warmup(run: Run) -> AfterWarmup | None:
+    """The run's lambda_t and u_t after its warmup (None: no lambda_t recorded after it)."""
+    g = run.cfg.guidance
+
+    def after(name: str) -> np.ndarray:
+        trace = run.column(name)
+        return trace[trace[:, 0] > g.warmup_steps, 1]
+
+    def calibrated(name: str) -> float | None:
+        trace = run.column(name)
+        return float(trace[-1, 1]) if len(trace) else None
+
+    lam, u = after("lambda"), after("u")
+    if not lam.size:
+        return None
+    return AfterWarmup(float(np.mean(lam > g.lambda_min + ACTIVE_MARGIN)),
+                       float(np.mean(lam >= g.lambda_max - ACTIVE_MARGIN)), float(lam.mean()),
+                       float(np.median(u)) if u.size else None,
+                       calibrated("u_lo"), calibrated("u_hi"))
 
 
 def mean_lambda_after_warmup(runs: list[Run]) -> float | None:
     """lambda_t's mean over each run's trace after its warmup, mean over seeds."""
-    means = []
-    for r in runs:
-        trace = r.column("lambda")
-        after = trace[trace[:, 0] > r.cfg.guidance.warmup_steps, 1]
-        if after.size:
-            means.append(after.mean())
+    means = [a.mean_lambda for r in runs if (a := after_warmup(r))]
     return float(np.mean(means)) if means else None
 
 

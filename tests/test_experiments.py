@@ -167,6 +167,22 @@ def test_ablation_rows_stand_on_the_ablation_seeds_with_intervals(tmp_path):
     assert "| bagsac | 4 | 200.0 |" in text  # the severe table keeps every seed
 
 
+def test_an_ablations_runs_get_a_row_each_with_their_guidance_after_the_warmup(tmp_path):
+    # after the warmup (801 steps), 200 steps: 40 at lambda_max 0.5, 100 at 0.01, 60 at 0.25
+    # -> active 100/200, at lambda_max 40/200, mean (20 + 1 + 15) / 200 = 0.18;
+    # u_t after it: 150 at 0.05 and 50 at 0.25 -> median 0.05 (its mean would be 0.1)
+    write_run(tmp_path, "bagsac", "severe", 42, [90.0, 100.0, 110.0, 100.0, 100.0],
+              collisions=[0.0, 0.0, 0.2, 0.4, 0.0],
+              lambdas=[0.5] * 801 + [0.5] * 40 + [0.01] * 100 + [0.25] * 60,
+              us=[0.2] * 801 + [0.05] * 150 + [0.25] * 50, calibration=(0.03, 0.3))
+    write_run(tmp_path, "bagsac", "severe", 7, [60.0] * 5, overrides=(("guidance.lambda_max", 1.0),))
+    text = report(tmp_path, tmp_path / "o", plots=False)
+    assert "### Per seed: lambda_max (bagsac, severe)" in text
+    assert ("| 0.5 (default) | s42 | 100.0 | 6.3 | 12.0% | 110.0 | 50.0% | 20.0% | 0.180 | 0.05 "
+            "| 0.03 | 0.3 |") in text
+    assert "| 1.0 | s7 | 60.0 | 0.0 | 0.0% | 60.0 | n/a | n/a | n/a | n/a | n/a | n/a |" in text
+
+
 def test_a_repeated_seed_counts_once_newest_first(tmp_path):
     write_run(tmp_path / "a", "gsac", "mild", 42, [10.0] * 5)
     time.sleep(0.05)
