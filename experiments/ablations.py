@@ -87,27 +87,33 @@ def significant(x: float | None) -> str:
     return NA if x is None else f"{x:.3g}"
 
 
-def ablation_per_seed(title: str, ix: Index, method: str, level: str, dotted: str,
-                      values) -> Table:
-    """One row per run of an ablation: its score, crashes and guidance after the warmup."""
+def per_seed_table(title: str, label: str, groups: dict[str, list[Run]]) -> Table:
+    """One row per run of each group: its score, crashes and guidance after the warmup."""
     rows = []
-    for v in values:
-        for r in ix.get(method, level, ablation_variant(method, dotted, v), PAPER_SEEDS):
+    for name, runs in groups.items():
+        for r in runs:
             a = after_warmup(r)
             guidance = ([fmt(100 * a.active, 1, "%"), fmt(100 * a.at_max, 1, "%"),
                          fmt(a.mean_lambda, 3), significant(a.median_u), significant(a.u_lo),
                          significant(a.u_hi)] if a else [NA] * 6)
             collisions = r.last("collision_rate")
-            rows.append([ablation_label(method, dotted, v), f"s{r.seed}", fmt(r.score),
-                         fmt(r.within_std),
+            rows.append([name, f"s{r.seed}", fmt(r.score), fmt(r.within_std),
                          fmt(percent(float(np.mean(collisions)) if collisions else None), 1, "%"),
                          fmt(max(e["mean_return"] for e in r.evals) if r.evals else None),
                          *guidance])
+    return Table(title, [label, "seed", "last-5 avg", "last-5 std", "collisions", "best eval",
+                         "lambda active", "at lambda_max", "mean lambda_t", "median u_t", "u_lo",
+                         "u_hi"], rows, PER_SEED_NOTE)
+
+
+def ablation_per_seed(title: str, ix: Index, method: str, level: str, dotted: str,
+                      values) -> Table:
+    """The per-seed rows of an ablation over `dotted`, in the values' order."""
+    groups = {ablation_label(method, dotted, v):
+              ix.get(method, level, ablation_variant(method, dotted, v), PAPER_SEEDS)
+              for v in values}
     name = title.removeprefix("Ablation: ")
-    return Table(f"Per seed: {name} ({method}, {level})",
-                 [dotted, "seed", "last-5 avg", "last-5 std", "collisions", "best eval",
-                  "lambda active", "at lambda_max", "mean lambda_t", "median u_t", "u_lo", "u_hi"],
-                 rows, PER_SEED_NOTE)
+    return per_seed_table(f"Per seed: {name} ({method}, {level})", dotted, groups)
 
 
 def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
@@ -179,11 +185,17 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
                      ["method", "iid last-5", "markov last-5", "iid lambda-active steps",
                       "markov lambda-active steps"], rows, no_paper)
 
+    def occlusion_groups() -> dict[str, list[Run]]:
+        return {f"{m} ({name})": ix.get(m, "severe", v, PAPER_SEEDS)
+                for m in occluded for name, v in (("iid", ()), ("markov", markov))}
+
     def occlusion_intervals():
         return stats_table("Intervals: i.i.d. vs Markov occlusion (severe)", "method (occlusion)",
-                           {f"{m} ({name})": ix.get(m, "severe", v, PAPER_SEEDS)
-                            for m in occluded for name, v in (("iid", ()), ("markov", markov))},
-                           by_mean=False)
+                           occlusion_groups(), by_mean=False)
+
+    def occlusion_per_seed():
+        return per_seed_table("Per seed: i.i.d. vs Markov occlusion (severe)",
+                              "method (occlusion)", occlusion_groups())
 
     no_paper = "The paper has no such ablation."
     warmup_note = ("Paper: Table tab:ablation_warmup, seed 42, runs separate from its multi-seed "
@@ -212,7 +224,8 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
                 ablation_table(*a),
             lambda a=(title, ix, "bagsac", level, dotted, values): ablation_intervals(*a),
             lambda a=(title, ix, "bagsac", level, dotted, values): ablation_per_seed(*a)]
-    return builders + [mode_table, mode_intervals, occlusion_table, occlusion_intervals]
+    return builders + [mode_table, mode_intervals, occlusion_table, occlusion_intervals,
+                       occlusion_per_seed]
 
 
 @dataclass(frozen=True)

@@ -176,11 +176,14 @@ def test_an_ablations_runs_get_a_row_each_with_their_guidance_after_the_warmup(t
               lambdas=[0.5] * 801 + [0.5] * 40 + [0.01] * 100 + [0.25] * 60,
               us=[0.2] * 801 + [0.05] * 150 + [0.25] * 50, calibration=(0.03, 0.3))
     write_run(tmp_path, "bagsac", "severe", 7, [60.0] * 5, overrides=(("guidance.lambda_max", 1.0),))
+    write_run(tmp_path, "linear", "severe", 123, [70.0] * 5,
+              overrides=(("pomdp.mean_burst_length", 5.0), ("pomdp.occlusion_mode", "markov")))
     text = report(tmp_path, tmp_path / "o", plots=False)
     assert "### Per seed: lambda_max (bagsac, severe)" in text
     assert ("| 0.5 (default) | s42 | 100.0 | 6.3 | 12.0% | 110.0 | 50.0% | 20.0% | 0.180 | 0.05 "
             "| 0.03 | 0.3 |") in text
     assert "| 1.0 | s7 | 60.0 | 0.0 | 0.0% | 60.0 | n/a | n/a | n/a | n/a | n/a | n/a |" in text
+    assert "| linear (markov) | s123 | 70.0 | 0.0 | 0.0% | 70.0 | n/a |" in text  # the occlusion's
 
 
 def test_a_repeated_seed_counts_once_newest_first(tmp_path):
