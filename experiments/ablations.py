@@ -67,11 +67,16 @@ def ablation_table(title: str, ix: Index, method: str, level: str, dotted: str, 
 def ablation_intervals(title: str, ix: Index, method: str, level: str, dotted: str,
                        values) -> Table:
     """The intervals of an ablation's rows (`stats_table`), in the values' order."""
-    groups = {ablation_label(method, dotted, v):
-              ix.get(method, level, ablation_variant(method, dotted, v), PAPER_SEEDS)
-              for v in values}
     name = title.removeprefix("Ablation: ")
-    return stats_table(f"Intervals: {name} ({method}, {level})", dotted, groups, by_mean=False)
+    return stats_table(f"Intervals: {name} ({method}, {level})", dotted,
+                       ablation_groups(ix, method, level, dotted, values), by_mean=False)
+
+
+def ablation_groups(ix: Index, method: str, level: str, dotted: str, values) -> dict[str, list[Run]]:
+    """Each value's label and its runs on the ablation grid's seeds, in the values' order."""
+    return {ablation_label(method, dotted, v):
+            ix.get(method, level, ablation_variant(method, dotted, v), PAPER_SEEDS)
+            for v in values}
 
 
 PER_SEED_NOTE = (
@@ -109,11 +114,9 @@ def per_seed_table(title: str, label: str, groups: dict[str, list[Run]]) -> Tabl
 def ablation_per_seed(title: str, ix: Index, method: str, level: str, dotted: str,
                       values) -> Table:
     """The per-seed rows of an ablation over `dotted`, in the values' order."""
-    groups = {ablation_label(method, dotted, v):
-              ix.get(method, level, ablation_variant(method, dotted, v), PAPER_SEEDS)
-              for v in values}
     name = title.removeprefix("Ablation: ")
-    return per_seed_table(f"Per seed: {name} ({method}, {level})", dotted, groups)
+    return per_seed_table(f"Per seed: {name} ({method}, {level})", dotted,
+                          ablation_groups(ix, method, level, dotted, values))
 
 
 def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
