@@ -15,8 +15,8 @@ from experiments import paper
 from experiments.grids import PAPER_SEEDS
 from experiments.runs import ACTIVE_MARGIN, Run
 from experiments.tables import (
-    Cell, Index, NA, NA_CELL, Table, activity_cell, compared, fmt, num, percent, score_cell,
-    seed_stats, stats_table)
+    Cell, Index, NA, NA_CELL, Table, activity_cell, compared, fmt, mean_last, num, percent,
+    score_cell, seed_stats, stats_table)
 
 
 def ensemble_params(cfg: RunConfig) -> int:
@@ -101,9 +101,8 @@ def per_seed_table(title: str, label: str, groups: dict[str, list[Run]]) -> Tabl
             guidance = ([fmt(100 * a.active, 1, "%"), fmt(100 * a.at_max, 1, "%"),
                          fmt(a.mean_lambda, 3), significant(a.median_u), significant(a.u_lo),
                          significant(a.u_hi)] if a else [NA] * 6)
-            collisions = r.last("collision_rate")
             rows.append([name, f"s{r.seed}", fmt(r.score), fmt(r.within_std),
-                         fmt(percent(float(np.mean(collisions)) if collisions else None), 1, "%"),
+                         fmt(percent(mean_last([r], "collision_rate")), 1, "%"),
                          fmt(max(e["mean_return"] for e in r.evals) if r.evals else None),
                          *guidance])
     return Table(title, [label, "seed", "last-5 avg", "last-5 std", "collisions", "best eval",
