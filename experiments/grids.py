@@ -19,6 +19,7 @@ PAPER_METHODS = ("sac", "fixed", "gsac", "bagsac", "linear")
 ALL_METHODS = PAPER_METHODS + ("threshold", "bagsac-state")
 # the paper's untested claims: sudden blind spells, a per-row lambda, a recurrent baseline
 CLAIMS_METHODS = ("sac", "gru-sac", "gsac", "linear", "bagsac", "bagsac-state", "bagsac-row")
+UNGUIDED = ("sac", "gru-sac")  # no teacher, so no lambda_t
 PAPER_STEPS = 50_000
 PAPER_ENV = "highway-v0"
 
@@ -105,9 +106,13 @@ def _grids() -> dict[str, list[RunSpec]]:
                                     [[], [("pomdp.occlusion_mode", "markov"),
                                           ("pomdp.mean_burst_length", 5.0)]]),
         # Does adaptive guidance win where uncertainty shifts abruptly, per row, or against a GRU?
-        # ... and sac with the guided methods' K = 3 window: GRU-SAC's memory against a window
-        "claims": cross(CLAIMS_METHODS, ("blackout", "severe"), PAPER_SEEDS)
-        + cross(("sac",), ("blackout", "severe"), PAPER_SEEDS, [[("pomdp.history_length", 3)]]),
+        # ... and sac with the guided methods' K = 3 window: GRU-SAC's memory against a window.
+        # Blackout first, and within it the guided methods, whose lambda_t the onsets question
+        # reads; severe shares main's runs but for bagsac-row, gru-sac and sac K = 3.
+        "claims": [spec for level in ("blackout", "severe")
+                   for spec in cross(sorted(CLAIMS_METHODS, key=lambda m: m in UNGUIDED),
+                                     (level,), PAPER_SEEDS)
+                   + cross(("sac",), (level,), PAPER_SEEDS, [[("pomdp.history_length", 3)]])],
         # The paper's "raw (unnormalized) kinematics features" read as `normalize: false`.
         "normalize": cross(("bagsac", "bagsac-state"), severe, (42,), [[("env.normalize", False)]]),
         # obs vs state ensemble target, every level (the paper's proposed fix)

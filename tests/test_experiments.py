@@ -41,6 +41,9 @@ def test_grids_hold_the_paper_protocol():
     claims = grid("claims")  # 7 methods and sac K=3 x (blackout, severe) x 3 seeds
     assert len(claims) == 48 and {s.level for s in claims} == {"blackout", "severe"}
     assert len(set(claims) - set(main)) == 24 + 3 * 3  # severe shares main's 5 methods' runs
+    blackout = [s for s in claims if s.level == "blackout"]
+    assert claims[:24] == blackout and blackout[0].method != "sac"  # blackout first, guided first
+    assert [s.method for s in blackout[-9:]] == ["sac"] * 3 + ["gru-sac"] * 3 + ["sac"] * 3
 
 
 def test_a_grid_runs_with_the_update_asked_for():
