@@ -200,17 +200,19 @@ def intervals_table(ix: Index, methods, level: str) -> Table:
                        {m: ix.get(m, level) for m in methods})
 
 
-def spells_cell(runs: list[Run], kind: str) -> str:
-    """Reward per step and crashes per evaluation inside (`blind`) or outside (`clear`) blind
-    spells over the last evaluations, mean over seeds; share of steps in them."""
+def spells_stats(runs: list[Run], kind: str) -> tuple[float, float, float, float] | None:
+    """Inside (`blind`) or outside (`clear`) blind spells, pooled over the steps of every
+    seed's last evaluations: reward per step, mean speed (m/s), crashes per 1,000 steps, and
+    the share of all evaluation steps; None without spell records."""
     rows = [e["spells"] for r in runs for e in r.evals[-LAST_N:] if e.get("spells")]
-    if not rows:
-        return NA
     steps = sum(s[f"{kind}_steps"] for s in rows)
+    if not steps:
+        return None
     total = sum(s["blind_steps"] + s["clear_steps"] for s in rows)
-    reward = sum(s[f"{kind}_reward_per_step"] * s[f"{kind}_steps"] for s in rows) / max(steps, 1)
-    crashes = float(np.mean([s[f"{kind}_crashes"] for s in rows]))
-    return f"{reward:.3f}/step, {crashes:.2f} crashes, {100 * steps / max(total, 1):.0f}% of steps"
+    def pooled(field: str) -> float:
+        return sum(s[f"{kind}_{field}"] * s[f"{kind}_steps"] for s in rows) / steps
+    crashes = sum(s[f"{kind}_crashes"] for s in rows)
+    return pooled("reward_per_step"), pooled("mean_speed"), 1000 * crashes / steps, steps / total
 
 
 def memory_table(ix: Index, levels) -> Table:
@@ -232,12 +234,19 @@ def memory_table(ix: Index, levels) -> Table:
 
 
 def spells_table(ix: Index, methods) -> Table:
-    rows = [[m, spells_cell(ix.get(m, "blackout"), "blind"), spells_cell(ix.get(m, "blackout"), "clear")]
-            for m in methods if ix.get(m, "blackout")]
+    rows = []
+    for m in methods:
+        blind, clear = (spells_stats(ix.get(m, "blackout"), kind) for kind in ("blind", "clear"))
+        if blind and clear:
+            rows.append([m, f"{blind[0]:.3f}", f"{clear[0]:.3f}", f"{blind[1]:.1f}",
+                         f"{clear[1]:.1f}", f"{blind[2]:.1f}", f"{clear[2]:.1f}",
+                         f"{100 * blind[3]:.0f}%"])
     return Table("Blind spells (blackout): inside and outside them (last-5 evals)",
-                 ["method", "in blind spells", "in clear spells"], rows,
-                 "Reward per step pooled over every evaluation step; crashes per evaluation of "
-                 "5 episodes. The paper has no such POMDP.")
+                 ["method", "reward/step, blind", "reward/step, clear", "speed, blind (m/s)",
+                  "speed, clear (m/s)", "crashes per 1k steps, blind",
+                  "crashes per 1k steps, clear", "steps in blind spells"], rows,
+                 "Every seed's last-5 evaluations pooled, step by step; a crash counts in the "
+                 "spell it happens in. The paper has no such POMDP.")
 
 
 def post_warmup_u(runs: list[Run]) -> float | None:

@@ -120,20 +120,23 @@ def test_report_tables_match_hand_computed_values(tmp_path):
 
 
 def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
-    spells = {"blind_steps": 100, "blind_reward_per_step": 0.4, "blind_mean_speed": 20.0,
-              "blind_crashes": 1, "clear_steps": 300, "clear_reward_per_step": 0.8,
-              "clear_mean_speed": 25.0, "clear_crashes": 0}
+    def spells(blind_steps, blind, clear_steps, clear):  # (reward per step, speed, crashes)
+        return {"blind_steps": blind_steps, "clear_steps": clear_steps,
+                **{f"{kind}_{field}": value for kind, values in (("blind", blind), ("clear", clear))
+                   for field, value in zip(("reward_per_step", "mean_speed", "crashes"), values)}}
     onsets = {"offsets": [-1, 0, 1], "lambda": [0.1, 0.3, 0.4], "log10_u": [-2.0, -1.0, -1.5],
               "onsets": 12}
-    for seed in (42, 123):
-        write_run(tmp_path, "bagsac", "blackout", seed, [50.0] * 5, spells=spells, onsets=onsets)
+    for seed, spell in ((42, spells(100, (0.4, 20.0, 1), 300, (0.8, 25.0, 0))),
+                        (123, spells(300, (0.8, 24.0, 2), 100, (0.4, 21.0, 1)))):
+        write_run(tmp_path, "bagsac", "blackout", seed, [50.0] * 5, spells=spell, onsets=onsets)
     write_run(tmp_path, "gru-sac", "severe", 42, [70.0] * 5)
     for seed, score in ((42, 40.0), (123, 60.0)):
         write_run(tmp_path, "sac", "severe", seed, [score] * 5, overrides=(("pomdp.history_length", 3),))
     text = report(tmp_path, tmp_path / "o")
     assert "| sac, K=3 window | n/a | 50.0 [40.0, 60.0] (2 seeds) |" in text
     assert "| gru-sac, GRU state | n/a | 70.0 (1 seed) |" in text
-    assert "| bagsac | 0.400/step, 1.00 crashes, 25% of steps | 0.800/step, 0.00 crashes, 75% of steps |" in text
+    # pooled step by step over both seeds' last 5 evaluations: 2,000 blind and 2,000 clear steps
+    assert "| bagsac | 0.700 | 0.700 | 23.0 | 24.0 | 7.5 | 2.5 | 50% |" in text
     assert "Intervals (blackout" in text and "| gru-sac | 1 | 70.0 |" in text  # a claims method
     assert "![onsets]" in text and "Runs (2): bagsac-blackout-s123, bagsac-blackout-s42" in text
     assert (tmp_path / "o" / "highway-v0-15000-ev1500x5" / "onsets.png").stat().st_size > 0
