@@ -16,7 +16,7 @@ from experiments.grids import PAPER_SEEDS
 from experiments.runs import ACTIVE_MARGIN, Run
 from experiments.tables import (
     Cell, Index, NA, NA_CELL, Table, activity_cell, compared, fmt, mean_last, num, percent,
-    score_cell, seed_stats, stats_table)
+    score_cell, seed_stats, significant, stats_table)
 
 
 def ensemble_params(cfg: RunConfig) -> int:
@@ -84,12 +84,6 @@ PER_SEED_NOTE = (
     "with lambda_t > lambda_min + 0.01 (active) and with lambda_t >= lambda_max - 0.01 (at "
     "lambda_max), lambda_t's mean, the median u_t; u_lo and u_hi: the warmup's calibration "
     "(Eq. 5). Collisions: over the last-5 evaluations.")
-
-
-def significant(x: float | None) -> str:
-    """3 significant digits: u_t's scale differs by target and level, and the compact trace
-    keeps 4, so a report from compact results reads the same as one from the full runs."""
-    return NA if x is None else f"{x:.3g}"
 
 
 def per_seed_table(title: str, label: str, groups: dict[str, list[Run]]) -> Table:

@@ -34,7 +34,8 @@ from experiments.plots import plot_all
 from experiments.runs import Run, scan
 from experiments.tables import (
     Index, Table, activity_table, collision_table, disagreement_table, driving_cell,
-    intervals_table, main_table, memory_table, multiseed_table, per_level_table, spells_table)
+    intervals_table, main_table, memory_table, multiseed_table, onsets_table, per_level_table,
+    spells_table)
 
 
 def tables_for(ix: Index) -> list[Table]:
@@ -52,7 +53,8 @@ def tables_for(ix: Index) -> list[Table]:
                                 "The paper gives no speed or jerk (its collision rates are "
                                 "above)."),
         *ablation_builders(ix),
-        *([lambda: spells_table(ix, methods)] if "blackout" in levels else []),
+        *([lambda: spells_table(ix, methods), lambda: onsets_table(ix, methods)]
+          if "blackout" in levels else []),
         *([lambda: memory_table(ix, [lv for lv in ("blackout", "severe") if lv in levels])]
           if "gru-sac" in methods else []),
     ]

@@ -1,6 +1,6 @@
 """The report's tables (experiments.report): cells and their Markdown and CSV, the index of
 runs by cell, and the main, multi-seed, interval, collision, disagreement, λ_t-activity,
-driving, blind-spell and memory tables."""
+driving, blind-spell, onset and memory tables."""
 
 from __future__ import annotations
 
@@ -60,6 +60,12 @@ class Table:
 
 def fmt(x: float | None, digits: int = 1, suffix: str = "") -> str:
     return NA if x is None or not np.isfinite(x) else f"{x:.{digits}f}{suffix}"
+
+
+def significant(x: float | None) -> str:
+    """3 significant digits: u_t's scale differs by target and level, and the compact trace
+    keeps 4, so a report from compact results reads the same as one from the full runs."""
+    return NA if x is None else f"{x:.3g}"
 
 
 def num(x: float | None, digits: int = 1, suffix: str = "") -> Cell:
@@ -213,6 +219,54 @@ def spells_stats(runs: list[Run], kind: str) -> tuple[float, float, float, float
         return sum(s[f"{kind}_{field}"] * s[f"{kind}_steps"] for s in rows) / steps
     crashes = sum(s[f"{kind}_crashes"] for s in rows)
     return pooled("reward_per_step"), pooled("mean_speed"), 1000 * crashes / steps, steps / total
+
+
+ONSET_FIRST = 5  # the first steps of a blind spell: offsets 0..4 from its onset
+
+
+def onset_profile(run: Run) -> dict[str, float] | None:
+    """One run's onsets.json in numbers: lambda_t's mean over the 10 steps before an onset and
+    over its first ONSET_FIRST steps, and u_t's ratio between the two (geometric means)."""
+    o = run.onsets
+    if not o.get("onsets"):
+        return None
+    x = np.asarray(o["offsets"])
+    lam, log_u = np.asarray(o["lambda"], dtype=float), np.asarray(o["log10_u"], dtype=float)
+    before, first = x < 0, (x >= 0) & (x < ONSET_FIRST)
+    return {"onsets": o["onsets"], "lambda_before": float(lam[before].mean()),
+            "lambda_first": float(lam[first].mean()),
+            "u_ratio": float(10 ** (np.nanmean(log_u[first]) - np.nanmean(log_u[before])))}
+
+
+def onsets_table(ix: Index, methods) -> Table:
+    """lambda_t and u_t just before and at the onset of a blind spell, and their peaks after
+    it: each run's mean over its onsets, then the mean over seeds (and the seeds' range)."""
+    rows = []
+    for m in methods:
+        runs = [r for r in ix.get(m, "blackout") if r.onsets.get("onsets")]
+        if not runs:
+            continue
+        profiles = [onset_profile(r) for r in runs]
+        x = np.asarray(runs[0].onsets["offsets"])
+        lam = np.mean([r.onsets["lambda"] for r in runs], axis=0)
+        log_u = np.nanmean([r.onsets["log10_u"] for r in runs], axis=0)
+        after = x >= 0
+        peak_lam, peak_u = np.argmax(np.where(after, lam, -np.inf)), np.nanargmax(
+            np.where(after, log_u, -np.inf))
+        u_before = np.nanmean(log_u[x < 0])
+        ratios = [p["u_ratio"] for p in profiles]
+        rows.append([m, str(len(runs)), str(sum(p["onsets"] for p in profiles)),
+                     significant(np.mean([p["lambda_before"] for p in profiles])),
+                     significant(np.mean([p["lambda_first"] for p in profiles])),
+                     f"{significant(lam[peak_lam])} at +{x[peak_lam]}",
+                     f"{np.mean(ratios):.2f}x ({min(ratios):.2f}-{max(ratios):.2f})",
+                     f"{10 ** (log_u[peak_u] - u_before):.2f}x at +{x[peak_u]}"])
+    return Table("Blind-spell onsets (blackout): lambda_t and u_t around them, after the warmup",
+                 ["method", "seeds", "onsets", "lambda_t, 10 steps before",
+                  f"lambda_t, first {ONSET_FIRST} steps", "lambda_t peak after (offset)",
+                  f"u_t first {ONSET_FIRST} / before (seeds' range)", "u_t peak / before (offset)"],
+                 rows, "Each run's mean over its onsets (onsets.json), then the mean over seeds; "
+                 "u_t as geometric means. Offset 0 is the first blind o_t.")
 
 
 def memory_table(ix: Index, levels) -> Table:

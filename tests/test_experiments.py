@@ -124,11 +124,14 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
         return {"blind_steps": blind_steps, "clear_steps": clear_steps,
                 **{f"{kind}_{field}": value for kind, values in (("blind", blind), ("clear", clear))
                    for field, value in zip(("reward_per_step", "mean_speed", "crashes"), values)}}
-    onsets = {"offsets": [-1, 0, 1], "lambda": [0.1, 0.3, 0.4], "log10_u": [-2.0, -1.0, -1.5],
-              "onsets": 12}
-    for seed, spell in ((42, spells(100, (0.4, 20.0, 1), 300, (0.8, 25.0, 0))),
-                        (123, spells(300, (0.8, 24.0, 2), 100, (0.4, 21.0, 1)))):
-        write_run(tmp_path, "bagsac", "blackout", seed, [50.0] * 5, spells=spell, onsets=onsets)
+    def onsets(lam, log10_u, n):
+        return {"offsets": [-1, 0, 1], "lambda": lam, "log10_u": log10_u, "onsets": n}
+    for seed, spell, onset in (
+            (42, spells(100, (0.4, 20.0, 1), 300, (0.8, 25.0, 0)),
+             onsets([0.1, 0.3, 0.4], [-2.0, -1.0, -1.5], 12)),
+            (123, spells(300, (0.8, 24.0, 2), 100, (0.4, 21.0, 1)),
+             onsets([0.3, 0.5, 0.2], [-1.0, -1.0, -0.5], 8))):
+        write_run(tmp_path, "bagsac", "blackout", seed, [50.0] * 5, spells=spell, onsets=onset)
     write_run(tmp_path, "gru-sac", "severe", 42, [70.0] * 5)
     for seed, score in ((42, 40.0), (123, 60.0)):
         write_run(tmp_path, "sac", "severe", seed, [score] * 5, overrides=(("pomdp.history_length", 3),))
@@ -137,6 +140,9 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
     assert "| gru-sac, GRU state | n/a | 70.0 (1 seed) |" in text
     # pooled step by step over both seeds' last 5 evaluations: 2,000 blind and 2,000 clear steps
     assert "| bagsac | 0.700 | 0.700 | 23.0 | 24.0 | 7.5 | 2.5 | 50% |" in text
+    # each seed's before/onset means (and u_t ratios 10^0.75, 10^0.25), then over seeds; the
+    # peaks from the seeds' mean profile: lambda [0.2, 0.4, 0.3], log10 u [-1.5, -1, -1]
+    assert "| bagsac | 2 | 20 | 0.2 | 0.35 | 0.4 at +0 | 3.70x (1.78-5.62) | 3.16x at +0 |" in text
     assert "Intervals (blackout" in text and "| gru-sac | 1 | 70.0 |" in text  # a claims method
     assert "![onsets]" in text and "Runs (2): bagsac-blackout-s123, bagsac-blackout-s42" in text
     assert (tmp_path / "o" / "highway-v0-15000-ev1500x5" / "onsets.png").stat().st_size > 0
