@@ -12,7 +12,7 @@ import numpy as np
 from common.config import RunConfig, preset
 from common.env.spec import dims as env_dims
 from experiments import paper
-from experiments.grids import PAPER_SEEDS
+from experiments.grids import CLAIMS_METHODS, PAPER_SEEDS, UNGUIDED
 from experiments.runs import ACTIVE_MARGIN, Run
 from experiments.tables import (
     Cell, Index, NA, NA_CELL, Table, activity_cell, compared, fmt, mean_last, num, percent,
@@ -80,28 +80,33 @@ def ablation_groups(ix: Index, method: str, level: str, dotted: str, values) -> 
 
 
 PER_SEED_NOTE = (
-    "Each run of the ablation, from its committed trace after the warmup: the share of steps "
+    "Each run, from its committed trace after the warmup: the share of steps "
     "with lambda_t > lambda_min + 0.01 (active) and with lambda_t >= lambda_max - 0.01 (at "
     "lambda_max), lambda_t's mean, the median u_t; u_lo and u_hi: the warmup's calibration "
     "(Eq. 5). Collisions: over the last-5 evaluations.")
 
 
-def per_seed_table(title: str, label: str, groups: dict[str, list[Run]]) -> Table:
-    """One row per run of each group: its score, crashes and guidance after the warmup."""
+def per_seed_table(title: str, label: str, groups: dict[str, list[Run]],
+                   row_lambdas: bool = False) -> Table:
+    """One row per run of each group: its score, crashes and guidance after the warmup;
+    `row_lambdas`: with per-row guidance's mean lambda_i beside lambda_t."""
     rows = []
     for name, runs in groups.items():
         for r in runs:
             a = after_warmup(r)
             guidance = ([fmt(100 * a.active, 1, "%"), fmt(100 * a.at_max, 1, "%"),
-                         fmt(a.mean_lambda, 3), significant(a.median_u), significant(a.u_lo),
-                         significant(a.u_hi)] if a else [NA] * 6)
+                         fmt(a.mean_lambda, 3)] + ([fmt(a.mean_lambda_rows, 3)] * row_lambdas)
+                        + [significant(a.median_u), significant(a.u_lo), significant(a.u_hi)]
+                        if a else [NA] * (6 + row_lambdas))
             rows.append([name, f"s{r.seed}", fmt(r.score), fmt(r.within_std),
                          fmt(percent(mean_last([r], "collision_rate")), 1, "%"),
                          fmt(max(e["mean_return"] for e in r.evals) if r.evals else None),
                          *guidance])
     return Table(title, [label, "seed", "last-5 avg", "last-5 std", "collisions", "best eval",
-                         "lambda active", "at lambda_max", "mean lambda_t", "median u_t", "u_lo",
-                         "u_hi"], rows, PER_SEED_NOTE)
+                         "lambda active", "at lambda_max", "mean lambda_t"]
+                 + ["mean lambda_i"] * row_lambdas + ["median u_t", "u_lo", "u_hi"], rows,
+                 PER_SEED_NOTE + (" Mean lambda_i: per-row guidance's minibatch means of "
+                                  "lambda_i, averaged after the warmup." if row_lambdas else ""))
 
 
 def ablation_per_seed(title: str, ix: Index, method: str, level: str, dotted: str,
@@ -224,6 +229,15 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
                        occlusion_per_seed]
 
 
+def claims_per_seed(ix: Index) -> Table:
+    """The claims grid's guided runs, blackout then severe, one row per seed, with per-row
+    guidance's mean lambda_i beside lambda_t."""
+    guided = [m for m in CLAIMS_METHODS if m not in UNGUIDED]
+    return per_seed_table("Per seed: the guided methods at blackout and severe", "method (level)",
+                          {f"{m} ({lv})": ix.get(m, lv, (), PAPER_SEEDS)
+                           for lv in ("blackout", "severe") for m in guided}, row_lambdas=True)
+
+
 @dataclass(frozen=True)
 class AfterWarmup:
     """One run's guidance over its committed trace after the warmup."""
@@ -234,6 +248,7 @@ class AfterWarmup:
     median_u: float | None
     u_lo: float | None  # the warmup's calibration (Eq. 5); None where the mode has none
     u_hi: float | None
+    mean_lambda_rows: float | None  # per-row guidance: the mean of its minibatches' mean lambda_i
 
 
 def after_warmup(run: Run) -> AfterWarmup | None:
@@ -248,13 +263,14 @@ def after_warmup(run: Run) -> AfterWarmup | None:
         trace = run.column(name)
         return float(trace[-1, 1]) if len(trace) else None
 
-    lam, u = after("lambda"), after("u")
+    lam, u, rows = after("lambda"), after("u"), after("lambda_rows_mean")
     if not lam.size:
         return None
     return AfterWarmup(float(np.mean(lam > g.lambda_min + ACTIVE_MARGIN)),
                        float(np.mean(lam >= g.lambda_max - ACTIVE_MARGIN)), float(lam.mean()),
                        float(np.median(u)) if u.size else None,
-                       calibrated("u_lo"), calibrated("u_hi"))
+                       calibrated("u_lo"), calibrated("u_hi"),
+                       float(rows.mean()) if rows.size else None)
 
 
 def mean_lambda_after_warmup(runs: list[Run]) -> float | None:

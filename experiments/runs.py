@@ -24,7 +24,8 @@ from common.telemetry.metrics import read_metrics
 
 LAST_N = 5
 ACTIVE_MARGIN = 0.01  # lambda_t counts as active above lambda_min + this
-TRACE_COLUMNS = ("env_step", "lambda", "u", "u_lo", "u_hi")
+# lambda_rows_mean: per-row guidance's mean lambda_i of a minibatch (absent from older traces)
+TRACE_COLUMNS = ("env_step", "lambda", "u", "u_lo", "u_hi", "lambda_rows_mean")
 META, EVALS, TRACE = "meta.json", "evals.jsonl", "trace.csv"
 ONSETS = "onsets.json"  # common.run.onsets, written by the ensemble (or serial trainer)
 # fields that never make a run a variant of its method
@@ -68,7 +69,7 @@ class Run:
     run_id: str
     cfg: RunConfig
     evals: list[dict[str, Any]]
-    trace: np.ndarray  # (n, 5): TRACE_COLUMNS, NaN where a record has no value
+    trace: np.ndarray  # (n, len(TRACE_COLUMNS)), NaN where a record has no value
     activity: LambdaActivity | None
     made: float  # when the run started (its config file's mtime)
     summary: dict[str, Any] = field(default_factory=dict)  # summary.json, {} while unfinished
@@ -163,12 +164,17 @@ def _load_full(run_dir: Path, cfg: RunConfig) -> Run:
 
 
 def read_trace(path: Path) -> np.ndarray:
-    """An exported trace.csv (experiments.export): an empty cell repeats the one above."""
-    rows, above = [], [math.nan] * len(TRACE_COLUMNS)
-    for line in path.read_text().splitlines()[1:]:
+    """An exported trace.csv (experiments.export) as TRACE_COLUMNS, by its header: an empty cell
+    repeats the one above; a column the file lacks (an older export) is NaN."""
+    header, *lines = path.read_text().splitlines()
+    names = header.split(",")
+    rows, above = [], [math.nan] * len(names)
+    for line in lines:
         above = [float(x) if x else a for x, a in zip(line.split(","), above)]
         rows.append(above)
-    return np.asarray(rows, dtype=float).reshape(-1, len(TRACE_COLUMNS))
+    table = np.asarray(rows, dtype=float).reshape(-1, len(names))
+    return np.stack([table[:, names.index(c)] if c in names else np.full(len(table), np.nan)
+                     for c in TRACE_COLUMNS], axis=1).reshape(-1, len(TRACE_COLUMNS))
 
 
 def _load_compact(run_dir: Path, cfg: RunConfig, meta: dict[str, Any]) -> Run:

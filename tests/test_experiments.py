@@ -62,10 +62,11 @@ def test_a_grid_runs_with_the_update_asked_for():
 def write_run(root: Path, method: str, level: str, seed: int, returns, collisions=None,
               lambdas=None, steps=15_000, finished=True, overrides=(), train_seconds=None,
               log_every=None, status=None, us=None, calibration=(0.05, 0.5), spells=None,
-              onsets=None, ensemble_cpu=None) -> Path:
+              onsets=None, ensemble_cpu=None, row_lambdas=None) -> Path:
     """A synthetic run directory: serial, or cluster-style (a step record every `log_every`
-    env steps, no serial.rrd) when `log_every` is given; `us` are the steps' u_t; `spells`
-    every eval's, `onsets` the run's onsets.json."""
+    env steps, no serial.rrd) when `log_every` is given; `us` are the steps' u_t, `row_lambdas`
+    their per-row guidance's mean lambda_i; `spells` every eval's, `onsets` the run's
+    onsets.json."""
     cfg = preset(method, level, "highway-v0", seed, steps)
     for dotted, value in overrides:
         set_field(cfg, dotted, value)
@@ -81,7 +82,8 @@ def write_run(root: Path, method: str, level: str, seed: int, returns, collision
         step = (i + 1) * log_every if log_every else i
         lines.append({"kind": "step", "env_step": step, "wall": 0, "lambda": lam,
                       "u": 0.1 + i if us is None else us[i], "u_lo": calibration[0],
-                      "u_hi": calibration[1]})
+                      "u_hi": calibration[1],
+                      **({"lambda_rows_mean": row_lambdas[i]} if row_lambdas else {})})
     for i, ret in enumerate(returns):
         lines.append({"kind": "eval", "env_step": 1500 * (i + 1), "wall": 0, "mean_return": ret,
                       "collision_rate": (collisions or [0.0] * len(returns))[i],

@@ -12,7 +12,7 @@ from matplotlib.image import imread
 from experiments import paper
 from experiments.export import MAX_POINTS, Refused, export_run, main as export_main
 from experiments.report import report
-from experiments.runs import load_run
+from experiments.runs import TRACE_COLUMNS, load_run
 from tests.test_experiments import write_run
 
 EXPORT_FILES = {"config.json", "summary.json", "evals.jsonl", "trace.csv", "meta.json"}
@@ -139,6 +139,25 @@ def test_the_papers_tables_agree_with_themselves():
         if method in ("sac", "fixed", "gsac", "bagsac"):
             main = paper.MAIN[(method, "severe")]
             assert (main.mean, main.seeds) == (m.mean, 3) and abs(scores.std() - main.std) < 0.1
+
+
+def test_per_row_lambdas_survive_the_export_and_an_older_trace_reads_without_them(tmp_path):
+    # after the warmup (800 steps), 100 steps: lambda_t 0.2, the minibatches' mean lambda_i 0.1
+    runs, results = tmp_path / "runs", tmp_path / "results"
+    run_dir = write_run(runs, "bagsac-row", "blackout", 42, [100.0] * 5,
+                        lambdas=[0.5] * 801 + [0.2] * 100, row_lambdas=[0.5] * 801 + [0.1] * 100)
+    compact = export_run(run_dir, results)
+    text = report(results, tmp_path / "o", plots=False)
+    assert "| mean lambda_t | mean lambda_i | median u_t |" in text
+    assert "| bagsac-row (blackout) | s42 | 100.0 | 0.0 | 0.0% | 100.0 | 100.0% | 0.0% | 0.200 | 0.100 |" in text
+    header, *lines = (compact / "trace.csv").read_text().splitlines()  # as exported before
+    assert header.split(",")[-1] == "lambda_rows_mean"  # the column, then drop it
+    (compact / "trace.csv").write_text("\n".join(",".join(line.split(",")[:5])
+                                                 for line in [header, *lines]) + "\n")
+    older = load_run(compact)
+    assert older.trace.shape == (901, len(TRACE_COLUMNS))
+    assert older.column("lambda_rows_mean").size == 0  # every cell NaN, so no row kept
+    assert np.allclose(older.column("lambda")[:, 1], load_run(run_dir).column("lambda")[:, 1])
 
 
 def test_report_from_results_equals_report_from_runs(tmp_path):
