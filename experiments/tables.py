@@ -206,10 +206,10 @@ def intervals_table(ix: Index, methods, level: str) -> Table:
                        {m: ix.get(m, level) for m in methods})
 
 
-def spells_stats(runs: list[Run], kind: str) -> tuple[float, float, float, float] | None:
+def spells_stats(runs: list[Run], kind: str) -> tuple[float, float, float, float, int] | None:
     """Inside (`blind`) or outside (`clear`) blind spells, pooled over the steps of every
-    seed's last evaluations: reward per step, mean speed (m/s), crashes per 1,000 steps, and
-    the share of all evaluation steps; None without spell records."""
+    seed's last evaluations: reward per step, mean speed (m/s), crashes per 1,000 steps, the
+    share of all evaluation steps, and the crashes counted; None without spell records."""
     rows = [e["spells"] for r in runs for e in r.evals[-LAST_N:] if e.get("spells")]
     steps = sum(s[f"{kind}_steps"] for s in rows)
     if not steps:
@@ -218,7 +218,8 @@ def spells_stats(runs: list[Run], kind: str) -> tuple[float, float, float, float
     def pooled(field: str) -> float:
         return sum(s[f"{kind}_{field}"] * s[f"{kind}_steps"] for s in rows) / steps
     crashes = sum(s[f"{kind}_crashes"] for s in rows)
-    return pooled("reward_per_step"), pooled("mean_speed"), 1000 * crashes / steps, steps / total
+    return (pooled("reward_per_step"), pooled("mean_speed"), 1000 * crashes / steps, steps / total,
+            crashes)
 
 
 ONSET_FIRST = 5  # the first steps of a blind spell: offsets 0..4 from its onset
@@ -293,14 +294,16 @@ def spells_table(ix: Index, methods) -> Table:
         blind, clear = (spells_stats(ix.get(m, "blackout"), kind) for kind in ("blind", "clear"))
         if blind and clear:
             rows.append([m, f"{blind[0]:.3f}", f"{clear[0]:.3f}", f"{blind[1]:.1f}",
-                         f"{clear[1]:.1f}", f"{blind[2]:.1f}", f"{clear[2]:.1f}",
+                         f"{clear[1]:.1f}", f"{blind[2]:.1f} ({blind[4]})",
+                         f"{clear[2]:.1f} ({clear[4]})",
                          f"{100 * blind[3]:.0f}%"])
     return Table("Blind spells (blackout): inside and outside them (last-5 evals)",
                  ["method", "reward/step, blind", "reward/step, clear", "speed, blind (m/s)",
                   "speed, clear (m/s)", "crashes per 1k steps, blind",
                   "crashes per 1k steps, clear", "steps in blind spells"], rows,
                  "Every seed's last-5 evaluations pooled, step by step; a crash counts in the "
-                 "spell it happens in. The paper has no such POMDP.")
+                 "spell it happens in (in brackets: the crashes counted). The paper has no such "
+                 "POMDP.")
 
 
 def post_warmup_u(runs: list[Run]) -> float | None:

@@ -141,7 +141,7 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
     assert "| sac, K=3 window | n/a | 50.0 [40.0, 60.0] (2 seeds) |" in text
     assert "| gru-sac, GRU state | n/a | 70.0 (1 seed) |" in text
     # pooled step by step over both seeds' last 5 evaluations: 2,000 blind and 2,000 clear steps
-    assert "| bagsac | 0.700 | 0.700 | 23.0 | 24.0 | 7.5 | 2.5 | 50% |" in text
+    assert "| bagsac | 0.700 | 0.700 | 23.0 | 24.0 | 7.5 (15) | 2.5 (5) | 50% |" in text
     # each seed's before/onset means (and u_t ratios 10^0.75, 10^0.25), then over seeds; the
     # peaks from the seeds' mean profile: lambda [0.2, 0.4, 0.3], log10 u [-1.5, -1, -1]
     assert "| bagsac | 2 | 20 | 0.2 | 0.35 | 0.4 at +0 | 3.70x (1.78-5.62) | 3.16x at +0 |" in text
