@@ -174,7 +174,7 @@ def read_trace(path: Path) -> np.ndarray:
         rows.append(above)
     table = np.asarray(rows, dtype=float).reshape(-1, len(names))
     return np.stack([table[:, names.index(c)] if c in names else np.full(len(table), np.nan)
-                     for c in TRACE_COLUMNS], axis=1).reshape(-1, len(TRACE_COLUMNS))
+                     for c in TRACE_COLUMNS], axis=1)
 
 
 def _load_compact(run_dir: Path, cfg: RunConfig, meta: dict[str, Any]) -> Run:

@@ -8,7 +8,7 @@ from collections import defaultdict
 import csv
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -206,31 +206,38 @@ def intervals_table(ix: Index, methods, level: str) -> Table:
                        {m: ix.get(m, level) for m in methods})
 
 
-def spells_stats(runs: list[Run], kind: str) -> tuple[float, float, float, float, int] | None:
+class SpellStats(NamedTuple):
+    reward_per_step: float
+    speed: float  # m/s
+    crashes_per_1k: float  # crashes per 1,000 steps
+    share: float  # of all evaluation steps
+    crashes: int
+
+
+def spells_stats(runs: list[Run], kind: str) -> SpellStats | None:
     """Inside (`blind`) or outside (`clear`) blind spells, pooled over the steps of every
-    seed's last evaluations: reward per step, mean speed (m/s), crashes per 1,000 steps, the
-    share of all evaluation steps, and the crashes counted; None without spell records."""
+    seed's last evaluations; None without spell records."""
     rows = [e["spells"] for r in runs for e in r.evals[-LAST_N:] if e.get("spells")]
     steps = sum(s[f"{kind}_steps"] for s in rows)
     if not steps:
         return None
     total = sum(s["blind_steps"] + s["clear_steps"] for s in rows)
+
     def pooled(field: str) -> float:
         return sum(s[f"{kind}_{field}"] * s[f"{kind}_steps"] for s in rows) / steps
+
     crashes = sum(s[f"{kind}_crashes"] for s in rows)
-    return (pooled("reward_per_step"), pooled("mean_speed"), 1000 * crashes / steps, steps / total,
-            crashes)
+    return SpellStats(pooled("reward_per_step"), pooled("mean_speed"), 1000 * crashes / steps,
+                      steps / total, crashes)
 
 
 ONSET_FIRST = 5  # the first steps of a blind spell: offsets 0..4 from its onset
 
 
-def onset_profile(run: Run) -> dict[str, float] | None:
+def onset_profile(run: Run) -> dict[str, float]:
     """One run's onsets.json in numbers: lambda_t's mean over the 10 steps before an onset and
     over its first ONSET_FIRST steps, and u_t's ratio between the two (geometric means)."""
     o = run.onsets
-    if not o.get("onsets"):
-        return None
     x = np.asarray(o["offsets"])
     lam, log_u = np.asarray(o["lambda"], dtype=float), np.asarray(o["log10_u"], dtype=float)
     before, first = x < 0, (x >= 0) & (x < ONSET_FIRST)
@@ -252,8 +259,8 @@ def onsets_table(ix: Index, methods) -> Table:
         lam = np.mean([r.onsets["lambda"] for r in runs], axis=0)
         log_u = np.nanmean([r.onsets["log10_u"] for r in runs], axis=0)
         after = x >= 0
-        peak_lam, peak_u = np.argmax(np.where(after, lam, -np.inf)), np.nanargmax(
-            np.where(after, log_u, -np.inf))
+        peak_lam = np.argmax(np.where(after, lam, -np.inf))
+        peak_u = np.nanargmax(np.where(after, log_u, -np.inf))
         u_before = np.nanmean(log_u[x < 0])
         ratios = [p["u_ratio"] for p in profiles]
         rows.append([m, str(len(runs)), str(sum(p["onsets"] for p in profiles)),
@@ -293,10 +300,11 @@ def spells_table(ix: Index, methods) -> Table:
     for m in methods:
         blind, clear = (spells_stats(ix.get(m, "blackout"), kind) for kind in ("blind", "clear"))
         if blind and clear:
-            rows.append([m, f"{blind[0]:.3f}", f"{clear[0]:.3f}", f"{blind[1]:.1f}",
-                         f"{clear[1]:.1f}", f"{blind[2]:.1f} ({blind[4]})",
-                         f"{clear[2]:.1f} ({clear[4]})",
-                         f"{100 * blind[3]:.0f}%"])
+            rows.append([m, f"{blind.reward_per_step:.3f}", f"{clear.reward_per_step:.3f}",
+                         f"{blind.speed:.1f}", f"{clear.speed:.1f}",
+                         f"{blind.crashes_per_1k:.1f} ({blind.crashes})",
+                         f"{clear.crashes_per_1k:.1f} ({clear.crashes})",
+                         f"{100 * blind.share:.0f}%"])
     return Table("Blind spells (blackout): inside and outside them (last-5 evals)",
                  ["method", "reward/step, blind", "reward/step, clear", "speed, blind (m/s)",
                   "speed, clear (m/s)", "crashes per 1k steps, blind",
