@@ -12,7 +12,7 @@ import numpy as np
 from common.config import RunConfig, preset
 from common.env.spec import dims as env_dims
 from experiments import paper
-from experiments.grids import CLAIMS_METHODS, PAPER_SEEDS, UNGUIDED
+from experiments.grids import GUIDED_CLAIMS, PAPER_SEEDS
 from experiments.runs import ACTIVE_MARGIN, Run
 from experiments.tables import (
     Cell, Index, NA, NA_CELL, Table, activity_cell, compared, fmt, mean_last, num, percent,
@@ -232,10 +232,9 @@ def ablation_builders(ix: Index) -> list[Callable[[], Table]]:
 def claims_per_seed(ix: Index) -> Table:
     """The claims grid's guided runs, blackout then severe, one row per seed, with per-row
     guidance's mean lambda_i beside lambda_t."""
-    guided = [m for m in CLAIMS_METHODS if m not in UNGUIDED]
     return per_seed_table("Per seed: the guided methods at blackout and severe", "method (level)",
                           {f"{m} ({lv})": ix.get(m, lv, (), PAPER_SEEDS)
-                           for lv in ("blackout", "severe") for m in guided}, row_lambdas=True)
+                           for lv in ("blackout", "severe") for m in GUIDED_CLAIMS}, row_lambdas=True)
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ ALL_METHODS = PAPER_METHODS + ("threshold", "bagsac-state")
 # the paper's untested claims: sudden blind spells, a per-row lambda, a recurrent baseline
 CLAIMS_METHODS = ("sac", "gru-sac", "gsac", "linear", "bagsac", "bagsac-state", "bagsac-row")
 UNGUIDED = ("sac", "gru-sac")  # no teacher, so no lambda_t
+GUIDED_CLAIMS = tuple(m for m in CLAIMS_METHODS if m not in UNGUIDED)
 PAPER_STEPS = 50_000
 PAPER_ENV = "highway-v0"
 
@@ -108,11 +109,12 @@ def _grids() -> dict[str, list[RunSpec]]:
         # Does adaptive guidance win where uncertainty shifts abruptly, per row, or against a GRU?
         # ... and sac with the guided methods' K = 3 window: GRU-SAC's memory against a window.
         # Blackout first, and within it the guided methods, whose lambda_t the onsets question
-        # reads; severe shares main's runs but for bagsac-row, gru-sac and sac K = 3.
+        # reads, then sac K = 1 and K = 3, then gru-sac, the slowest (its update is ~3x sac's);
+        # severe shares main's runs but for bagsac-row, gru-sac and sac K = 3.
         "claims": [spec for level in ("blackout", "severe")
-                   for spec in cross(sorted(CLAIMS_METHODS, key=lambda m: m in UNGUIDED),
-                                     (level,), PAPER_SEEDS)
-                   + cross(("sac",), (level,), PAPER_SEEDS, [[("pomdp.history_length", 3)]])],
+                   for spec in cross(GUIDED_CLAIMS + ("sac",), (level,), PAPER_SEEDS)
+                   + cross(("sac",), (level,), PAPER_SEEDS, [[("pomdp.history_length", 3)]])
+                   + cross(("gru-sac",), (level,), PAPER_SEEDS)],
         # The paper's "raw (unnormalized) kinematics features" read as `normalize: false`.
         "normalize": cross(("bagsac", "bagsac-state"), severe, (42,), [[("env.normalize", False)]]),
         # obs vs state ensemble target, every level (the paper's proposed fix)

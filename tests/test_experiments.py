@@ -43,7 +43,8 @@ def test_grids_hold_the_paper_protocol():
     assert len(set(claims) - set(main)) == 24 + 3 * 3  # severe shares main's 5 methods' runs
     blackout = [s for s in claims if s.level == "blackout"]
     assert claims[:24] == blackout and blackout[0].method != "sac"  # blackout first, guided first
-    assert [s.method for s in blackout[-9:]] == ["sac"] * 3 + ["gru-sac"] * 3 + ["sac"] * 3
+    assert [(s.method, dict(s.overrides).get("pomdp.history_length", 1)) for s in blackout[-9:]] \
+        == [("sac", 1)] * 3 + [("sac", 3)] * 3 + [("gru-sac", 1)] * 3  # the slowest last
 
 
 def test_a_grid_runs_with_the_update_asked_for():
