@@ -350,8 +350,9 @@ def multiseed_table(ix: Index, methods, level: str) -> Table:
         ours = [num(runs[s].score) if s in runs else NA_CELL for s in seeds] + [
             num(mean), num(100 * std / mean if several and mean else None),
             num(min(scores) if several else None)]
-        if not has_paper:
-            rows.append([m, "ours"] + [c.text for c in ours])
+        if not has_paper:  # nothing to compare with, so a method without runs has no row
+            if runs:
+                rows.append([m, "ours"] + [c.text for c in ours])
             continue
         p = paper.MULTISEED.get(m)
         published = [num(p.per_seed.get(s)) for s in seeds] + [num(p.mean), num(p.cv), num(p.min)] \
