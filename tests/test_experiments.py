@@ -136,11 +136,13 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
              onsets([0.3, 0.5, 0.2], [-1.0, -1.0, -0.5], 8))):
         write_run(tmp_path, "bagsac", "blackout", seed, [50.0] * 5, spells=spell, onsets=onset)
     write_run(tmp_path, "gru-sac", "severe", 42, [70.0] * 5)
+    write_run(tmp_path, "sac", "severe", 3, [90.0] * 5)  # a seed beyond the claims grid's
     for seed, score in ((42, 40.0), (123, 60.0)):
         write_run(tmp_path, "sac", "severe", seed, [score] * 5, overrides=(("pomdp.history_length", 3),))
     text = report(tmp_path, tmp_path / "o")
     assert "| sac, K=3 window | n/a | 50.0 [40.0, 60.0] (2 seeds) |" in text
     assert "| gru-sac, GRU state | n/a | 70.0 (1 seed) |" in text
+    assert "| sac, o_t only (K=1) | n/a | n/a |" in text  # seed 3 is not one of the grid's
     # pooled step by step over both seeds' last 5 evaluations: 2,000 blind and 2,000 clear steps
     assert "| bagsac | 0.700 | 0.700 | 23.0 | 24.0 | 7.5 (15) | 2.5 (5) | 50% |" in text
     # each seed's before/onset means (and u_t ratios 10^0.75, 10^0.25), then over seeds; the
