@@ -12,7 +12,7 @@ import numpy as np
 from common.config import RunConfig, preset
 from common.env.spec import dims as env_dims
 from experiments import paper
-from experiments.grids import GUIDED_CLAIMS, PAPER_SEEDS
+from experiments.grids import CLAIMS_METHODS, GUIDED_CLAIMS, PAPER_SEEDS
 from experiments.runs import ACTIVE_MARGIN, Run
 from experiments.tables import (
     Cell, Index, NA, NA_CELL, Table, activity_cell, compared, fmt, mean_last, num, percent,
@@ -235,6 +235,14 @@ def claims_per_seed(ix: Index) -> Table:
     return per_seed_table("Per seed: the guided methods at blackout and severe", "method (level)",
                           {f"{m} ({lv})": ix.get(m, lv, (), PAPER_SEEDS)
                            for lv in ("blackout", "severe") for m in GUIDED_CLAIMS}, row_lambdas=True)
+
+
+def claims_intervals(ix: Index, level: str) -> Table:
+    """Every method of the claims grid at `level`, on the grid's seeds alone (severe's main
+    methods have two more), and SAC with the K = 3 window, with intervals (`stats_table`)."""
+    groups = {m: ix.get(m, level, (), PAPER_SEEDS) for m in CLAIMS_METHODS}
+    groups["sac, K=3"] = ix.get("sac", level, (("pomdp.history_length", 3),), PAPER_SEEDS)
+    return stats_table(f"Intervals: the claims grid ({level}, seeds 42, 123, 7)", "method", groups)
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Callable
 
-from experiments.ablations import ablation_builders, claims_per_seed
+from experiments.ablations import ablation_builders, claims_intervals, claims_per_seed
 from experiments.plots import plot_all
 from experiments.runs import Run, scan
 from experiments.tables import (
@@ -56,6 +56,7 @@ def tables_for(ix: Index) -> list[Table]:
         *([lambda: spells_table(ix, methods), lambda: onsets_table(ix, methods),
            lambda: claims_per_seed(ix)] if "blackout" in levels else []),
         *([lambda: memory_table(ix, [lv for lv in ("blackout", "severe") if lv in levels])]
+          + [lambda lv=lv: claims_intervals(ix, lv) for lv in ("blackout", "severe") if lv in levels]
           if "gru-sac" in methods else []),
     ]
     tables = []
