@@ -241,7 +241,7 @@ def claims_intervals(ix: Index, level: str) -> Table:
     """Every method of the claims grid at `level`, on the grid's seeds alone (severe's main
     methods have two more), and SAC with the K = 3 window, with intervals (`stats_table`)."""
     groups = {m: ix.get(m, level, (), PAPER_SEEDS) for m in CLAIMS_METHODS}
-    groups["sac, K=3"] = ix.get("sac", level, (("pomdp.history_length", 3),), PAPER_SEEDS)
+    groups["sac K=3"] = ix.get("sac", level, (("pomdp.history_length", 3),), PAPER_SEEDS)
     return stats_table(f"Intervals: the claims grid ({level}, seeds 42, 123, 7)", "method", groups)
 
 

@@ -144,7 +144,7 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
     assert "| gru-sac, GRU state | n/a | 70.0 (1 seed) |" in text
     assert "| sac, o_t only (K=1) | n/a | n/a |" in text  # seed 3 is not one of the grid's
     severe = text.split("### Intervals: the claims grid (severe, seeds 42, 123, 7)")[1].split("###")[0]
-    assert "| sac, K=3 | 2 | 50.0 |" in severe and "| gru-sac | 1 | 70.0 |" in severe
+    assert "| sac K=3 | 2 | 50.0 |" in severe and "| gru-sac | 1 | 70.0 |" in severe
     assert "| sac | " not in severe  # its one run is seed 3's
     # pooled step by step over both seeds' last 5 evaluations: 2,000 blind and 2,000 clear steps
     assert "| bagsac | 0.700 | 0.700 | 23.0 | 24.0 | 7.5 (15) | 2.5 (5) | 50% |" in text
