@@ -5,9 +5,12 @@ Runs already complete (status done in `summary.json`, beside a config equal to t
 under the runs directory or as a compact result under `--results`) are skipped, so an
 interrupted grid resumes where it stopped; an interrupted run continues from its last
 checkpoint (`--resume`), or starts again from scratch when it has none. Up to `--jobs` runs go
-at once (serial mode; the cluster uses every core by itself, so cluster mode runs one at a
-time). Overall progress and an ETA are printed every
-`--refresh` seconds.
+at once. In cluster mode each job slot's processes are held to CPUs of their own (the
+machine's CPUs cut into `--jobs` parts, so at most one run per CPU), and the cluster's
+placement arranges its processes inside them: a paper-protocol cluster keeps 1.0-1.5 of 2
+cores busy, so two at a time use the rest. A queued run that another sweep sharing the runs
+directory has finished or holds by the time it is reached is skipped. Overall progress and
+an ETA are printed every `--refresh` seconds.
 """
 
 from __future__ import annotations
@@ -46,6 +49,16 @@ def is_complete(spec: RunSpec, runs_dir: Path, results: Path | None = None) -> b
     (experiments.export; committed results count, so another machine does not rerun them)."""
     return any(same_config(spec, d) and rundir.status_of(d / spec.run_id) == "done"
                for d in (runs_dir, results) if d is not None)
+
+
+def cpu_groups(cpus: list[int], jobs: int) -> list[set[int]]:
+    """The CPUs of each cluster-mode job slot: `cpus` cut into `jobs` disjoint, contiguous
+    parts, as even as they divide; ValueError when there are fewer CPUs than jobs."""
+    if not 1 <= jobs <= len(cpus):
+        raise ValueError(f"--jobs: cluster mode needs a CPU for each run at once; "
+                         f"{jobs} asked, {len(cpus)} CPU(s) here")
+    n = len(cpus)
+    return [set(cpus[k * n // jobs:(k + 1) * n // jobs]) for k in range(jobs)]
 
 
 def shard(specs: list[RunSpec], text: str) -> list[RunSpec]:
@@ -126,7 +139,9 @@ def fmt_duration(seconds: float) -> str:
 
 
 def sweep(name: str, specs: list[RunSpec], runs_dir: Path, jobs: int, mode: str, actors: int,
-          refresh: float, results: Path | None = None) -> int:
+          refresh: float, results: Path | None = None, cpus: list[set[int]] | None = None) -> int:
+    """Run `specs` not yet complete, `jobs` at a time, slot k of a cluster on `cpus[k]` when
+    given; returns 1 when any run failed."""
     todo = [s for s in specs if not is_complete(s, runs_dir, results)]
     total_steps = sum(s.steps for s in todo)
     print(f"grid {name}: {len(specs)} runs, {len(specs) - len(todo)} already complete, "
@@ -140,15 +155,21 @@ def sweep(name: str, specs: list[RunSpec], runs_dir: Path, jobs: int, mode: str,
         while queue or running:
             free = sorted(set(range(jobs)) - {r.slot for r in running})
             while queue and free:
-                spec, slot = queue.pop(0), free.pop(0)
+                spec = queue.pop(0)
                 run_dir = runs_dir / spec.run_id
+                if is_complete(spec, runs_dir, results) or rundir.is_live(run_dir):
+                    print(f"  skip  {spec.run_id} (finished or running in another sweep)", flush=True)
+                    total_steps -= spec.steps
+                    continue
+                slot = free.pop(0)
                 resume = resumable(spec, runs_dir, mode)
                 if not resume:
                     shutil.rmtree(run_dir, ignore_errors=True)  # no checkpoint: start over
                     run_dir.mkdir(parents=True)
                 log = (run_dir / "sweep.log").open("a" if resume else "w")
+                pin = (lambda group=cpus[slot]: os.sched_setaffinity(0, group)) if cpus else None
                 proc = subprocess.Popen(command(spec, mode, runs_dir, slot, actors, resume), stdout=log,
-                                        stderr=subprocess.STDOUT,
+                                        stderr=subprocess.STDOUT, preexec_fn=pin,
                                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
                 running.append(Running(spec, proc, slot, time.monotonic()))
                 print(f"  {'resume' if resume else 'start'} {spec.run_id}", flush=True)
@@ -195,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__)
     parser.add_argument("grid", choices=list(GRIDS))
     parser.add_argument("--jobs", type=int, default=1,
-                        help="serial runs at once; 0: one per core")
+                        help="runs at once (in cluster mode each on CPUs of its own); 0: one per core")
     parser.add_argument("--mode", choices=["serial", "cluster"], default="serial")
     parser.add_argument("--actors", type=int, default=2, help="actors per run in cluster mode")
     parser.add_argument("--runs-dir", type=Path, default=Path("runs"))
@@ -225,9 +246,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.jobs < 0:
         parser.error("--jobs must be >= 0")
-    jobs = 1 if args.mode == "cluster" else (args.jobs or os.cpu_count() or 1)
+    jobs, cpus = args.jobs or os.cpu_count() or 1, None
+    if args.mode == "cluster" and jobs > 1:
+        try:
+            cpus = cpu_groups(sorted(os.sched_getaffinity(0)), jobs)
+        except ValueError as exc:
+            parser.error(str(exc))
     return sweep(args.grid, specs, args.runs_dir, jobs, args.mode, args.actors, args.refresh,
-                 args.results)
+                 args.results, cpus)
 
 
 if __name__ == "__main__":

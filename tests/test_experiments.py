@@ -374,3 +374,41 @@ def test_the_shards_of_a_grid_cover_it_exactly_once(n):
     for bad in ("3", f"{n}/{n}", "-1/2", "a/b"):
         with pytest.raises(ValueError, match="--shard"):
             shard(specs, bad)
+
+
+def test_cluster_job_slots_get_disjoint_cpus():
+    from experiments.sweep import cpu_groups
+
+    assert cpu_groups([0, 1], 2) == [{0}, {1}]
+    assert cpu_groups([0, 1, 2, 3, 4], 2) == [{0, 1}, {2, 3, 4}]
+    assert cpu_groups([4, 5, 6], 1) == [{4, 5, 6}]
+    with pytest.raises(ValueError, match="--jobs: cluster mode needs a CPU for each run"):
+        cpu_groups([0, 1], 3)
+
+
+def test_a_sweep_pins_each_slot_and_skips_a_run_another_sweep_holds(tmp_path, monkeypatch, capsys):
+    """Slot k's run starts on cpus[k]; a queued run whose directory another process owns is
+    neither started nor touched. The runs here are stand-ins that print their affinity."""
+    import os
+    import experiments.sweep as sweep_module
+    from common.run import rundir
+
+    specs, runs = grid("smoke"), tmp_path / "runs"
+    held = runs / specs[0].run_id
+    held.mkdir(parents=True)
+    lock = rundir.own(held, "launcher")  # another sweep's live run
+    before = {p.name: p.read_text() for p in held.iterdir()}
+    assert rundir.is_live(held) and not rundir.is_live(runs / specs[1].run_id)
+    stand_in = [sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"]
+    monkeypatch.setattr(sweep_module, "command", lambda *args, **kwargs: stand_in)
+    cpus = sorted(os.sched_getaffinity(0))
+    slots = [{cpus[0]}, {cpus[-1]}]
+    code = sweep_module.sweep("smoke", specs, runs, 2, "cluster", 2, 1e9, None, slots)
+    out = capsys.readouterr().out
+    assert code == 1  # the stand-ins write no summary, so they count as failed
+    assert f"skip  {held.name}" in out and f"start {held.name}" not in out
+    assert [(runs / s.run_id / "sweep.log").read_text().strip() for s in specs[1:3]] \
+        == [str(sorted(slots[0])), str(sorted(slots[1]))]
+    assert {p.name: p.read_text() for p in held.iterdir()} == before  # untouched
+    lock.close()
+    assert not rundir.is_live(held)

@@ -69,6 +69,18 @@ OWNER = "owner"  # the lock of whoever runs the run: `make up`'s launcher or the
 WRITERS = ("learner",)  # processes that write the run's files under a lock of their own
 
 
+def is_live(run_dir: Path) -> bool:
+    """Whether a live process owns `run_dir` (holds its owner lock); neither takes nor marks it."""
+    try:
+        with (run_dir / f"{OWNER}.lock").open("r") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released as the file closes
+    except FileNotFoundError:
+        return False
+    except BlockingIOError:
+        return True
+    return False
+
+
 def own(run_dir: Path, owner: str) -> IO[str]:
     """Take `run_dir` for this process (`owner`: launcher or serial) before anything in it is
     written, deleted or bound: held while the returned file stays open. ConfigError naming the
