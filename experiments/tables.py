@@ -280,20 +280,26 @@ def onsets_table(ix: Index, methods) -> Table:
 def memory_table(ix: Index, levels) -> Table:
     """No teacher, three memories: o_t alone (sac), a window of K = 3 observations (sac, K=3)
     and GRU-SAC's recurrent state; mean and 95% interval over the claims grid's seeds (the
-    paper's three, for every row alike) per level."""
+    paper's three, for every row alike) per level, with the collision rate and mean speed of
+    their last evaluations."""
     kinds = (("sac, o_t only (K=1)", "sac", ()), ("sac, K=3 window", "sac", (("pomdp.history_length", 3),)),
              ("gru-sac, GRU state", "gru-sac", ()))
     rows = []
     for label, method, variant in kinds:
         cells = []
         for lv in levels:
-            c = cell_stats([r.score for r in ix.get(method, lv, variant, PAPER_SEEDS)])
+            runs = ix.get(method, lv, variant, PAPER_SEEDS)
+            c = cell_stats([r.score for r in runs])
             cells.append(NA if c is None else f"{c.mean:.1f}" + (
                 "" if c.low is None else f" [{c.low:.1f}, {c.high:.1f}]") + f" ({seeds_text(c.n)})")
+            cells += [fmt(percent(mean_last(runs, "collision_rate")), 1, "%"),
+                      fmt(mean_last(runs, "mean_speed"), 1)]
         rows.append([label] + cells)
     return Table("Memory without a teacher: o_t, a K=3 window, a GRU (last-5 eval average)",
-                 ["memory", *levels], rows, "Mean over seeds 42, 123, 7 [95% bootstrap interval]; "
-                 "overlapping intervals are not a ranking.")
+                 ["memory", *[f"{lv}{col}" for lv in levels
+                              for col in ("", ", collisions", ", speed (m/s)")]], rows,
+                 "Mean over seeds 42, 123, 7 [95% bootstrap interval]; overlapping intervals are "
+                 "not a ranking. Collisions and speed: over the last-5 evaluations, mean over seeds.")
 
 
 def spells_table(ix: Index, methods) -> Table:

@@ -137,12 +137,13 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
         write_run(tmp_path, "bagsac", "blackout", seed, [50.0] * 5, spells=spell, onsets=onset)
     write_run(tmp_path, "gru-sac", "severe", 42, [70.0] * 5)
     write_run(tmp_path, "sac", "severe", 3, [90.0] * 5)  # a seed beyond the claims grid's
-    for seed, score in ((42, 40.0), (123, 60.0)):
-        write_run(tmp_path, "sac", "severe", seed, [score] * 5, overrides=(("pomdp.history_length", 3),))
+    for seed, score, crashed in ((42, 40.0, 0.2), (123, 60.0, 0.4)):
+        write_run(tmp_path, "sac", "severe", seed, [score] * 5, collisions=[crashed] * 5,
+                  overrides=(("pomdp.history_length", 3),))
     text = report(tmp_path, tmp_path / "o")
-    assert "| sac, K=3 window | n/a | 50.0 [40.0, 60.0] (2 seeds) |" in text
-    assert "| gru-sac, GRU state | n/a | 70.0 (1 seed) |" in text
-    assert "| sac, o_t only (K=1) | n/a | n/a |" in text  # seed 3 is not one of the grid's
+    assert "| sac, K=3 window | n/a | n/a | n/a | 50.0 [40.0, 60.0] (2 seeds) | 30.0% | 25.0 |" in text
+    assert "| gru-sac, GRU state | n/a | n/a | n/a | 70.0 (1 seed) | 0.0% | 25.0 |" in text
+    assert "| sac, o_t only (K=1) | n/a | n/a | n/a | n/a | n/a | n/a |" in text  # seed 3: not the grid's
     severe = text.split("### Intervals: the claims grid (severe, seeds 42, 123, 7)")[1].split("###")[0]
     assert "| sac K=3 | 2 | 50.0 |" in severe and "| gru-sac | 1 | 70.0 |" in severe
     assert "| sac | " not in severe  # its one run is seed 3's
