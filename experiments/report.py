@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Callable
 
 from experiments.ablations import ablation_builders, claims_intervals, claims_per_seed
+from experiments.grids import UNGUIDED
 from experiments.plots import plot_all
 from experiments.runs import Run, scan
 from experiments.tables import (
@@ -47,7 +48,7 @@ def tables_for(ix: Index) -> list[Table]:
         *[lambda lv=lv: intervals_table(ix, methods, lv) for lv in levels],
         lambda: collision_table(ix, methods, levels),
         lambda: disagreement_table(ix, levels),
-        lambda: activity_table(ix, [m for m in methods if m != "sac"], levels),
+        lambda: activity_table(ix, [m for m in methods if m not in UNGUIDED], levels),
         lambda: per_level_table("Driving: mean speed, collision rate, mean |jerk| (last-5 evals)",
                                 ix, methods, levels, driving_cell,
                                 "The paper gives no speed or jerk (its collision rates are "

@@ -153,6 +153,8 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
     # peaks from the seeds' mean profile: lambda [0.2, 0.4, 0.3], log10 u [-1.5, -1, -1]
     assert "| bagsac | 2 | 20 | 0.2 | 0.35 | 0.4 at +0 | 3.70x (1.78-5.62) | 3.16x at +0 |" in text
     assert "Intervals (blackout" in text and "| gru-sac | 1 | 70.0 |" in text  # a claims method
+    activity = text.split("### Steps with lambda_t")[1].split("###")[0]
+    assert "| bagsac | blackout |" in activity and "gru-sac" not in activity  # no lambda_t
     blackout_seeds = text.split("### Multi-seed, blackout")[1].split("###")[0]
     assert "| bagsac | ours | 50.0 | 50.0 | 50.0 |" in blackout_seeds and "| sac |" not in blackout_seeds
     assert "![onsets]" in text and "Runs (2): bagsac-blackout-s123, bagsac-blackout-s42" in text
