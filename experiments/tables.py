@@ -279,27 +279,28 @@ def onsets_table(ix: Index, methods) -> Table:
 
 def memory_table(ix: Index, levels) -> Table:
     """No teacher, three memories: o_t alone (sac), a window of K = 3 observations (sac, K=3)
-    and GRU-SAC's recurrent state; mean and 95% interval over the claims grid's seeds (the
-    paper's three, for every row alike) per level, with the collision rate and mean speed of
-    their last evaluations."""
+    and GRU-SAC's recurrent state; per level, each of the claims grid's seeds (the paper's
+    three, for every row alike), their mean and 95% interval, and the collision rate and mean
+    speed of their last evaluations."""
     kinds = (("sac, o_t only (K=1)", "sac", ()), ("sac, K=3 window", "sac", (("pomdp.history_length", 3),)),
              ("gru-sac, GRU state", "gru-sac", ()))
     rows = []
-    for label, method, variant in kinds:
-        cells = []
-        for lv in levels:
-            runs = ix.get(method, lv, variant, PAPER_SEEDS)
-            c = cell_stats([r.score for r in runs])
-            cells.append(NA if c is None else f"{c.mean:.1f}" + (
-                "" if c.low is None else f" [{c.low:.1f}, {c.high:.1f}]") + f" ({seeds_text(c.n)})")
-            cells += [fmt(percent(mean_last(runs, "collision_rate")), 1, "%"),
-                      fmt(mean_last(runs, "mean_speed"), 1)]
-        rows.append([label] + cells)
+    for lv in levels:
+        for label, method, variant in kinds:
+            runs = {r.seed: r for r in ix.get(method, lv, variant, PAPER_SEEDS)}
+            c = cell_stats([r.score for r in runs.values()])
+            if c is None:
+                continue
+            rows.append([label, lv, *[fmt(runs[s].score) if s in runs else NA for s in PAPER_SEEDS],
+                         fmt(c.mean), NA if c.low is None else f"[{c.low:.1f}, {c.high:.1f}]",
+                         fmt(percent(mean_last(list(runs.values()), "collision_rate")), 1, "%"),
+                         fmt(mean_last(list(runs.values()), "mean_speed"), 1)])
     return Table("Memory without a teacher: o_t, a K=3 window, a GRU (last-5 eval average)",
-                 ["memory", *[f"{lv}{col}" for lv in levels
-                              for col in ("", ", collisions", ", speed (m/s)")]], rows,
-                 "Mean over seeds 42, 123, 7 [95% bootstrap interval]; overlapping intervals are "
-                 "not a ranking. Collisions and speed: over the last-5 evaluations, mean over seeds.")
+                 ["memory", "level", *[f"s{s}" for s in PAPER_SEEDS], "mean", "95% interval",
+                  "collisions", "speed (m/s)"], rows,
+                 "95% interval: percentile bootstrap of the mean over seeds; overlapping intervals "
+                 "are not a ranking. Collisions and speed: over the last-5 evaluations, mean over "
+                 "seeds.")
 
 
 def spells_table(ix: Index, methods) -> Table:

@@ -141,9 +141,10 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
         write_run(tmp_path, "sac", "severe", seed, [score] * 5, collisions=[crashed] * 5,
                   overrides=(("pomdp.history_length", 3),))
     text = report(tmp_path, tmp_path / "o")
-    assert "| sac, K=3 window | n/a | n/a | n/a | 50.0 [40.0, 60.0] (2 seeds) | 30.0% | 25.0 |" in text
-    assert "| gru-sac, GRU state | n/a | n/a | n/a | 70.0 (1 seed) | 0.0% | 25.0 |" in text
-    assert "| sac, o_t only (K=1) | n/a | n/a | n/a | n/a | n/a | n/a |" in text  # seed 3: not the grid's
+    memory = text.split("### Memory without a teacher")[1].split("###")[0]
+    assert "| sac, K=3 window | severe | 40.0 | 60.0 | n/a | 50.0 | [40.0, 60.0] | 30.0% | 25.0 |" in memory
+    assert "| gru-sac, GRU state | severe | 70.0 | n/a | n/a | 70.0 | n/a | 0.0% | 25.0 |" in memory
+    assert "sac, o_t only" not in memory  # its one run is seed 3's, not one of the grid's
     severe = text.split("### Intervals: the claims grid (severe, seeds 42, 123, 7)")[1].split("###")[0]
     assert "| sac K=3 | 2 | 50.0 |" in severe and "| gru-sac | 1 | 70.0 |" in severe
     assert "| sac | " not in severe  # its one run is seed 3's
