@@ -9,7 +9,8 @@ at once. In cluster mode each job slot's processes are held to CPUs of their own
 machine's CPUs cut into `--jobs` parts, so at most one run per CPU), and the cluster's
 placement arranges its processes inside them: a paper-protocol cluster keeps 1.0-1.5 of 2
 cores busy, so two at a time use the rest. A queued run that another sweep sharing the runs
-directory has finished or holds by the time it is reached is skipped. Overall progress and
+directory has finished or holds by the time it is reached is skipped, and each cluster's
+router takes the first free port from 7800 + its slot, so sweeps may share a machine too. Overall progress and
 an ETA are printed every `--refresh` seconds.
 """
 
@@ -20,6 +21,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -87,7 +89,20 @@ def command(spec: RunSpec, mode: str, runs_dir: Path, slot: int, actors: int,
                 str(runs_dir), "--set", "train.progress_every=1000"]
     return [sys.executable, "-m", "services.launcher", "up", *config, "--runs-dir",
             str(runs_dir), *([] if resume else ["--actors", str(actors)]),
-            "--port", str(CLUSTER_BASE_PORT + slot), "--refresh", "30"]
+            "--port", str(free_port(CLUSTER_BASE_PORT + slot)), "--refresh", "30"]
+
+
+def free_port(start: int, tries: int = 100) -> int:
+    """The first port from `start` that nothing on 127.0.0.1 holds (another sweep's router,
+    say), for a cluster's router; RuntimeError when none of `tries` is free."""
+    for port in range(start, start + tries):
+        with socket.socket() as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    raise RuntimeError(f"no free port on 127.0.0.1 in {start}-{start + tries - 1} for a cluster's router")
 
 
 def last_env_step(run_dir: Path) -> int:

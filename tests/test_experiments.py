@@ -416,3 +416,19 @@ def test_a_sweep_pins_each_slot_and_skips_a_run_another_sweep_holds(tmp_path, mo
     assert {p.name: p.read_text() for p in held.iterdir()} == before  # untouched
     lock.close()
     assert not rundir.is_live(held)
+
+
+def test_a_clusters_router_gets_a_port_nothing_else_holds(monkeypatch):
+    """Two sweeps on one machine: the second's router does not take the first's port."""
+    import socket
+    import experiments.sweep as sweep_module
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        monkeypatch.setattr(sweep_module, "CLUSTER_BASE_PORT", port)
+        argv = sweep_module.command(grid("smoke")[0], "cluster", Path("runs"), 0, 2)
+        assert int(argv[argv.index("--port") + 1]) > port
+        with pytest.raises(RuntimeError, match=f"no free port on 127.0.0.1 in {port}-{port}"):
+            sweep_module.free_port(port, tries=1)
