@@ -80,18 +80,6 @@ def resumable(spec: RunSpec, runs_dir: Path, mode: str) -> bool:
 
 
 
-def command(spec: RunSpec, mode: str, runs_dir: Path, slot: int, actors: int,
-            resume: bool = False) -> list[str]:
-    config = (["--config", str(runs_dir / spec.run_id / "config.json"), "--resume"] if resume
-              else spec.cli_args())
-    if mode == "serial":
-        return [sys.executable, "-m", "services.serial", *config, "--runs-dir",
-                str(runs_dir), "--set", "train.progress_every=1000"]
-    return [sys.executable, "-m", "services.launcher", "up", *config, "--runs-dir",
-            str(runs_dir), *([] if resume else ["--actors", str(actors)]),
-            "--port", str(free_port(CLUSTER_BASE_PORT + slot)), "--refresh", "30"]
-
-
 def free_port(start: int, tries: int = 100) -> int:
     """The first port from `start` that nothing on 127.0.0.1 holds (another sweep's router,
     say), for a cluster's router; RuntimeError when none of `tries` is free."""
@@ -103,6 +91,18 @@ def free_port(start: int, tries: int = 100) -> int:
                 continue
             return port
     raise RuntimeError(f"no free port on 127.0.0.1 in {start}-{start + tries - 1} for a cluster's router")
+
+def command(spec: RunSpec, mode: str, runs_dir: Path, slot: int, actors: int,
+            resume: bool = False) -> list[str]:
+    config = (["--config", str(runs_dir / spec.run_id / "config.json"), "--resume"] if resume
+              else spec.cli_args())
+    if mode == "serial":
+        return [sys.executable, "-m", "services.serial", *config, "--runs-dir",
+                str(runs_dir), "--set", "train.progress_every=1000"]
+    return [sys.executable, "-m", "services.launcher", "up", *config, "--runs-dir",
+            str(runs_dir), *([] if resume else ["--actors", str(actors)]),
+            "--port", str(free_port(CLUSTER_BASE_PORT + slot)), "--refresh", "30"]
+
 
 
 def last_env_step(run_dir: Path) -> int:
