@@ -312,6 +312,9 @@ MUTANTS = [
     mutant("ensemble-misses-restarted-rows", "a restarted actor's lower row offset counts as missed",
            SERVICE_TESTS,
            ("services/ensemble/service.py", "max(seq - seen[sender], 0)", "abs(seq - seen[sender])")),
+    mutant("ensemble-resends-while-rows-come", "the ensemble sends lambda_t again in the middle of a "
+           "stream of transitions", SERVICE_TESTS,
+           ("services/ensemble/service.py", "now - max(last_transitions, last_sent)", "now - last_sent")),
     # The hand-written gradients of common/algo/manual_gsac.py.
     mutant("manual-no-squash-gradient", "log pi's tanh-correction term left out of dlogpi/du",
            MANUAL_TESTS,

@@ -139,3 +139,66 @@ def test_a_killed_learner_is_resumed_from_its_checkpoint_with_the_right_counts(t
     assert evals == [300, 600, 900, 1200]  # none lost, none twice: cut back to the checkpoint
     assert [e["policy_version"] for e in read_metrics(run.run_dir / "metrics.jsonl", "eval")] == \
         [k - 64 + 1 for k in evals]
+
+
+def test_an_ensemble_sends_its_newest_lambda_and_models_again_in_a_quiet_run(tmp_path):
+    """A learner that missed the ensemble's lambda_t and models (a router restart drops what is
+    in flight) holds its actors back, so nothing would make the ensemble send again: it must
+    send them again by itself. Here the learner's part is played by the test, which listens only
+    from after the ensemble's join, where it sent both."""
+    from common.bus.keys import Keys
+    from common.bus.session import open_session
+    from common.bus.wire import WireError, decode, encode
+    from common.config import preset
+    from services.context import run_schemas
+
+    port, run_dir = PORT + 4, tmp_path / "quiet"
+    cfg = preset("bagsac-row", "moderate", total_steps=2000)
+    cfg.run_id, cfg.runs_dir, cfg.cluster.secure = "quiet", str(tmp_path), False
+    cfg.validate()
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text(json.dumps(cfg.to_dict()))
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = subprocess.Popen([sys.executable, "-m", "services.router", "--listen", endpoint],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = (tmp_path / "ensemble.log").open("w")
+    ensemble = subprocess.Popen([sys.executable, "-m", "services.ensemble", "--config",
+                                 str(run_dir / "config.json"), "--connect", endpoint],
+                                stdout=log, stderr=subprocess.STDOUT)
+    keys, schemas = Keys("quiet"), run_schemas(cfg)
+    session = open_session([endpoint], timeout_s=60)
+    try:
+        progress = session.declare_publisher(keys.progress)
+        joined = "joining the run at env step 600"
+        deadline = time.monotonic() + 120
+        while joined not in (tmp_path / "ensemble.log").read_text():
+            assert ensemble.poll() is None and time.monotonic() < deadline, \
+                (tmp_path / "ensemble.log").read_text()
+            progress.put(encode(schemas.progress, {
+                "sender": "learner-0", "env_step": 600, "updates": 537, "policy_version": 537,
+                "lambda": 0.5, "updates_per_s": 0.0, "env_steps_per_s": 0.0, "done": False,
+                "inserted": {"actor-0": 300, "actor-1": 300}, "starved_s": 0.0, "held_s": 0.0}, {}))
+            time.sleep(0.25)
+        heard: dict[str, list[int]] = {"lambda": [], "models": []}
+
+        def listen(name, schema):
+            def on_sample(sample):
+                try:
+                    heard[name].append(decode(sample.payload.to_bytes(), schema).scalars["env_step"])
+                except WireError as exc:
+                    heard[name].append(str(exc))
+            return on_sample
+        subs = [session.declare_subscriber(keys.lam, listen("lambda", schemas.lam)),
+                session.declare_subscriber(keys.ensemble_weights,
+                                           listen("models", schemas.ensemble_weights))]
+        time.sleep(3 * 2.0)  # RESEND_EVERY_S, three times over
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        session.close()
+        for proc in (ensemble, router):
+            proc.terminate()
+            proc.wait(timeout=30)
+        log.close()
+    assert heard["lambda"] and set(heard["lambda"]) == {600}, heard
+    assert heard["models"] and set(heard["models"]) == {600}, heard

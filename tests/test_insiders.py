@@ -17,7 +17,7 @@ import zenoh
 from common.bus import wire
 from common.bus.intake import Intake, rows_in_flight, version_slack
 from common.bus.keys import Keys
-from common.bus.session import client_config
+from common.bus.session import open_session
 from common.config import from_dict, preset
 from common.security.access import LAUNCHER
 from services.context import run_schemas
@@ -109,7 +109,9 @@ def test_a_lambda_from_the_future_is_refused_and_the_staleness_wait_still_trigge
 
 
 def _open(run_dir: Path, name: str) -> zenoh.Session:
-    return zenoh.open(client_config([f"tcp/127.0.0.1:{PORT}"], security.saved(run_dir, name)))
+    """A session with `name`'s credentials, once the run's router listens (its credentials are
+    written before it starts)."""
+    return open_session([f"tcp/127.0.0.1:{PORT}"], security.saved(run_dir, name), timeout_s=120)
 
 
 @pytest.mark.slow
@@ -125,6 +127,7 @@ def test_insider_probes_on_a_live_run_are_refused_by_both_receivers(tmp_path):
     deadline = time.monotonic() + 180
     while security.saved(run_dir, LAUNCHER) is None and time.monotonic() < deadline:
         time.sleep(0.5)
+    assert security.saved(run_dir, LAUNCHER) is not None, "the launcher wrote no credentials"
     watcher = _open(run_dir, LAUNCHER)
 
     def statuses():

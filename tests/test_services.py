@@ -19,7 +19,8 @@ from common.env.spec import dims
 from common.bus import codec
 from services.context import load_policy_weights, run_schemas
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
-from services.ensemble.service import LOST_AFTER_S, lost_rows, missed_rows, rewind, score_rows
+from services.ensemble.service import (LOST_AFTER_S, RESEND_EVERY_S, lost_rows, missed_rows,
+                                       resend_due, rewind, score_rows)
 from services.learner.service import (FINAL_EVAL_TIMEOUT_S, insert_room, lambda_too_old,
                                       policy_lag, placement_waits, run_over, take_rows,
                                       wait_reason)
@@ -216,3 +217,11 @@ def test_the_ensemble_skips_rows_lost_on_the_way_only_after_a_quiet_spell():
     assert lost_rows(1200, 1000, max_lambda_lag=64, quiet_s=LOST_AFTER_S / 2) == 0
     assert lost_rows(1064, 1000, max_lambda_lag=64, quiet_s=10 * LOST_AFTER_S) == 0
     assert lost_rows(900, 1000, max_lambda_lag=64, quiet_s=10 * LOST_AFTER_S) == 0
+
+
+def test_the_ensemble_sends_its_lambda_again_only_after_a_silence_on_both_sides():
+    assert not resend_due(None, 0.0, 100.0)  # nothing went out yet: nothing to send again
+    assert resend_due(10.0, 5.0, 10.0 + RESEND_EVERY_S)
+    assert not resend_due(10.0, 5.0, 10.0 + RESEND_EVERY_S / 2)  # sent a moment ago
+    assert not resend_due(5.0, 10.0, 10.0 + RESEND_EVERY_S / 2)  # transitions still coming
+    assert resend_due(5.0, 10.0, 10.0 + RESEND_EVERY_S)

@@ -6,6 +6,8 @@ Its count of transitions is the run's env-step count (the learner bounds the lag
 two): rows scored plus rows that never reached it, which each batch's `seq` (its sender's row
 offset) reveals. An ensemble (re)started mid-run thus joins at the count its first batches
 imply; with no calibration of its own it then calibrates over a fresh warmup of W steps from there.
+In a silence on the transitions key it sends its newest lambda_t again, so that one lost on the
+way (a router restart) cannot leave the learner waiting for it.
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ def rewind(env_step: int, learner_step: int, inserted: dict[str, int]
 
 
 LOST_AFTER_S = 2.0  # silence on the transitions key after which missing rows count as lost
+RESEND_EVERY_S = 2.0  # in a silence this long, the newest lambda_t (and models) go out again
 
 
 def lost_rows(learner_steps: int, env_step: int, max_lambda_lag: int, quiet_s: float) -> int:
@@ -67,6 +70,12 @@ def lost_rows(learner_steps: int, env_step: int, max_lambda_lag: int, quiet_s: f
     (rows still on their way)."""
     lead = learner_steps - env_step
     return lead if lead > max_lambda_lag and quiet_s >= LOST_AFTER_S else 0
+
+
+def resend_due(last_sent: float | None, last_transitions: float, now: float) -> bool:
+    """Whether the newest lambda_t goes out again: one went out before, and neither a
+    transition came nor anything was sent for RESEND_EVERY_S."""
+    return last_sent is not None and now - max(last_transitions, last_sent) >= RESEND_EVERY_S
 
 
 # What an ensemble checkpoint holds
@@ -106,6 +115,7 @@ class EnsembleService:
         self.weights_tx = ctx.node.publisher(ctx.keys.ensemble_weights) \
             if self.schedule.per_row else None
         self.weights_step: int | None = None  # env step of the newest models sent
+        self.last_sent: float | None = None  # when lambda_t last went out (None: never)
         ctx.ready()
 
     def counters(self) -> dict[str, Any]:
@@ -135,11 +145,12 @@ class EnsembleService:
         self._publish_weights()
         self._publish_lambda()
 
-    def _publish_weights(self) -> None:
+    def _publish_weights(self, again: bool = False) -> None:
         """Under per-row guidance, send the forward models when none went out from this
-        process yet or `cluster.ensemble_weights_every` env steps have been scored since."""
+        process yet, `cluster.ensemble_weights_every` env steps have been scored since, or
+        `again` (the newest are sent once more)."""
         every = self.ctx.cfg.cluster.ensemble_weights_every
-        if self.weights_tx is None or (self.weights_step is not None
+        if self.weights_tx is None or (not again and self.weights_step is not None
                                        and self.env_step - self.weights_step < every):
             return
         self.ctx.publish(self.weights_tx, self.ctx.schemas.ensemble_weights,
@@ -159,6 +170,17 @@ class EnsembleService:
         calibrated = bool(self.schedule.calibration()) or not self.schedule.needs_disagreement
         self.ctx.publish(self.lambda_tx, self.ctx.schemas.lam, {
             "env_step": self.env_step, "calibrated": calibrated, **self.last})
+        self.last_sent = time.monotonic()
+
+    def _resend_in_silence(self) -> None:
+        """Send the newest lambda_t (and, under per-row guidance, the models) again after
+        RESEND_EVERY_S with no transition and nothing sent. What a router restart drops is
+        gone: a learner waiting for this lambda_t holds its actors back, so no transition
+        would come to make this process send another."""
+        if not resend_due(self.last_sent, self.last_transitions, time.monotonic()):
+            return
+        self._publish_weights(again=True)
+        self._publish_lambda()
 
     def _join(self) -> bool:
         """Wait for the learner's first progress message before scoring anything, and count each
@@ -262,6 +284,7 @@ class EnsembleService:
                 if not messages:
                     self._read_progress()
                     self._skip_lost_transitions()
+                    self._resend_in_silence()
                     if self.env_step == 0:
                         notice = self._idle(notice, f"transitions on {ctx.keys.all_transitions}")
                     else:
