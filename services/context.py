@@ -18,8 +18,7 @@ from common.security import logins
 from common.run import rundir
 from common.algo.guidance import schedule_class
 from common.bus import codec, wire
-from common.bus.bounds import ValueBounds
-from common.env.limits import observation_bound, reward_range, state_bound
+from services.schemas import value_bounds
 from common.run.acting import ActingPolicy
 from common.bus.session import DEFAULT_ENDPOINT, Node, open_session
 from common.run.cli import add_config_arguments, parse_config
@@ -46,21 +45,12 @@ def service_parser(prog: str, description: str) -> argparse.ArgumentParser:
     return parser
 
 
-def value_bounds(cfg: RunConfig) -> ValueBounds:
-    """The limits of a run's message values, from its env and its schedule."""
-    return ValueBounds(observation=observation_bound(cfg.env, cfg.pomdp), state=state_bound(cfg.env),
-                       reward=reward_range(cfg.env),
-                       lam=schedule_class(cfg.guidance).lambda_range(cfg.guidance),
-                       env_index=(0.0, float(cfg.cluster.envs_per_actor - 1)))
-
-
-def run_schemas(cfg: RunConfig, with_weights: bool = True) -> wire.Schemas:
-    """Every schema of a run (`with_weights` false: no weight shapes, for a process that never
-    reads weights and so need not build the networks). The ensemble's weights have shapes only
-    under per-row guidance, the one schedule whose learner reads them."""
-    shapes = codec.array_shapes(ActingPolicy.fresh(cfg).modules()) if with_weights else {}
+def run_schemas(cfg: RunConfig) -> wire.Schemas:
+    """Every schema of a run, with the array shapes of the policy's weights and, under per-row
+    guidance (the one schedule whose learner reads them), of the ensemble's."""
+    shapes = codec.array_shapes(ActingPolicy.fresh(cfg).modules())
     ensemble_shapes = (codec.array_shapes(builder.ensemble_modules(cfg))
-                       if with_weights and schedule_class(cfg.guidance).per_row else {})
+                       if schedule_class(cfg.guidance).per_row else {})
     return wire.Schemas(cfg, shapes, value_bounds(cfg), ensemble_shapes)
 
 

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import msgpack
@@ -121,8 +122,9 @@ def launch(runs: Path, run_id: str, port: int, steps: int) -> tuple[subprocess.C
 
 def test_seeds_reproduce_initial_weights_and_first_transitions(tmp_path):
     runs = tmp_path / "runs"
-    one, first_a = launch(runs, "seeded-a", PORT + 50, 300)
-    two, first_b = launch(runs, "seeded-b", PORT + 51, 300)
+    with ThreadPoolExecutor(2) as pool:  # two clusters at once, each on its own router
+        (one, first_a), (two, first_b) = pool.map(
+            lambda args: launch(runs, *args, 300), [("seeded-a", PORT + 50), ("seeded-b", PORT + 51)])
     assert one.returncode == 0 and two.returncode == 0, one.stdout[-2000:] + two.stdout[-2000:]
     assert set(first_a) == set(first_b) == {"actor-0", "actor-1"}
     for actor in first_a:

@@ -41,6 +41,10 @@ from common.env.pomdp import PomdpEnv, Step, make_highway
 ENVS = ("highway-fast-v0", "highway-v0")
 LEVELS = ("mild", "moderate", "severe")
 SOURCES = ("zero", "random", "lane_keeping", "policy")
+# Each action source at two levels, each level under two or more sources: the level changes
+# only the observation layer, which every source drives through the same code
+SOURCE_LEVELS = [(source, LEVELS[(i + k) % len(LEVELS)]) for i, source in enumerate(SOURCES)
+                 for k in (0, 1)]
 POLICY = Path(__file__).parent / "data" / "policy.pt"
 
 Source = Callable[[PomdpEnv, np.ndarray], np.ndarray]
@@ -178,10 +182,9 @@ def run_case(env_id: str, level: str, source_name: str, seed: int, episodes: int
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("level", LEVELS)
-@pytest.mark.parametrize("source", SOURCES)
+@pytest.mark.parametrize("source, level", SOURCE_LEVELS)
 def test_highway_fast_matches_stock(level, source):
-    """56 episodes: 2 full-length (30 s) at the severe level, 6 of 5 s otherwise."""
+    """40 episodes: 2 full-length (30 s) at the severe level, 6 of 5 s otherwise."""
     seed = 11 * LEVELS.index(level) + SOURCES.index(source)
     severe = level == "severe"
     tally = run_case("highway-fast-v0", level, source, seed, episodes=2 if severe else 6,
@@ -190,10 +193,9 @@ def test_highway_fast_matches_stock(level, source):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("level", LEVELS)
-@pytest.mark.parametrize("source", SOURCES)
+@pytest.mark.parametrize("source, level", SOURCE_LEVELS)
 def test_highway_matches_stock_in_short_episodes(level, source):
-    """48 episodes: 2 of 3 s (15 policy steps, 45 simulation frames) and 2 of 1 s."""
+    """32 episodes: 2 of 3 s (15 policy steps, 45 simulation frames) and 2 of 1 s."""
     seed = 50 + 11 * LEVELS.index(level) + SOURCES.index(source)
     tally = run_case("highway-v0", level, source, seed, episodes=2, duration=3)
     tally_short = run_case("highway-v0", level, source, seed + 7, episodes=2, duration=1)

@@ -20,7 +20,7 @@ from common.bus.keys import Keys
 from common.bus.session import open_session
 from common.config import from_dict, preset
 from common.security.access import LAUNCHER
-from services.context import run_schemas
+from services.schemas import schemas_without_weights
 from services.launcher import security
 from services.learner.service import lambda_ahead, lambda_too_old
 
@@ -34,7 +34,7 @@ def cfg():
 
 def rows(cfg, n=8, policy_version=0):
     rng = np.random.default_rng(0)
-    schema = run_schemas(cfg, with_weights=False).transitions
+    schema = schemas_without_weights(cfg).transitions
     arrays = {}
     for name, spec in schema.arrays.items():
         shape = [n if d == wire.BATCH else d for d in spec.shape]
@@ -140,7 +140,7 @@ def test_insider_probes_on_a_live_run_are_refused_by_both_receivers(tmp_path):
         assert launcher.poll() is None and time.monotonic() < deadline, "the run never got going"
         time.sleep(0.5)
     cfg = from_dict(json.loads((run_dir / "config.json").read_text()))
-    schemas = run_schemas(cfg, with_weights=False)
+    schemas = schemas_without_weights(cfg)
     actor0, ensemble = _open(run_dir, "actor-0"), _open(run_dir, "ensemble-0")
 
     def put_rows(seq, first_batch=False, **kw):

@@ -17,7 +17,7 @@ from tests.test_cluster_faults import Launch
 
 PORT = 18500 + os.getpid() % 300
 SETS = ("train.checkpoint_every=400", "train.eval_every=300", "train.eval_episodes=1")
-STEPS = 6000  # long enough that `down` comes well before the end
+STEPS = 3000  # long enough that `down` comes well before the end
 
 
 def fingerprint(run_dir: Path) -> dict[str, str]:

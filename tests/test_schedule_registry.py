@@ -13,7 +13,7 @@ from common.config import ConfigError, GuidanceConfig, presets
 from common.run.checks import check_run
 from common.telemetry.blueprint import about_text
 from common.telemetry.metrics import read_metrics
-from services.context import value_bounds
+from services.schemas import value_bounds
 from services.serial.trainer import SerialTrainer
 from tests.conftest import small_config
 

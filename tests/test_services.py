@@ -18,6 +18,7 @@ from common.algo.rate import UpdateRatio
 from common.env.spec import dims
 from common.bus import codec
 from services.context import load_policy_weights, run_schemas
+from services.schemas import schemas_without_weights
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
 from services.ensemble.service import (LOST_AFTER_S, RESEND_EVERY_S, lost_rows, missed_rows,
                                        resend_due, rewind, score_rows)
@@ -132,7 +133,7 @@ def test_an_eval_is_labelled_with_its_snapshots_env_step_and_version():
                         mean_length=30.0, mean_abs_jerk=2.0, returns=[11.0, 14.0])
     scalars, arrays = eval_message({"env_step": 600, "policy_version": 345, "sender": "l"},
                                    result, seconds=3.0)
-    schemas = run_schemas(preset("bagsac").validate(), with_weights=False)
+    schemas = schemas_without_weights(preset("bagsac").validate())
     msg = wire.decode(wire.encode(schemas.eval, {"sender": "actor-eval", **scalars}, arrays),
                       schemas.eval)
     assert msg.scalars["env_step"] == 600 and msg.scalars["policy_version"] == 345

@@ -12,6 +12,7 @@ from common.config import preset
 from common.bus import codec
 from common.run.acting import ActingPolicy
 from services.context import run_schemas
+from services.schemas import schemas_without_weights
 
 
 @pytest.fixture(scope="module")
@@ -175,7 +176,7 @@ def test_drop_log_counts_per_key_and_prints_once(capsys):
 def test_map_fields_hold_names_to_finite_numbers_of_their_kind():
     """The progress message's `inserted` maps names to integers, the eval's `spells` to finite
     numbers: anything else in either is refused with a line naming the field."""
-    schemas = run_schemas(preset("bagsac").validate(), with_weights=False)
+    schemas = schemas_without_weights(preset("bagsac").validate())
     base = {"sender": "a", "env_step": 3, "mean_return": 1.0, "std_return": 0.0,
             "collision_rate": 0.0, "mean_speed": 1.0, "mean_length": 2.0, "mean_abs_jerk": 0.5,
             "policy_version": 1, "seconds": 2.5}

@@ -1,6 +1,6 @@
 """The values a run's messages may carry: what a receiver checks before it trusts a payload
 (common.bus.wire.Schemas). The limits come from the env and the method; the caller resolves
-them (services.context.value_bounds), so the transport never imports the simulator."""
+them (services.schemas.value_bounds), so the transport never imports the simulator."""
 
 from __future__ import annotations
 

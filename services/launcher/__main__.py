@@ -26,7 +26,7 @@ from common.run import rundir
 from common.run import summary as run_summary
 from common.run.summary import RunSummary
 from common.bus import wire
-from services.context import run_schemas
+from services.schemas import schemas_without_weights
 from common.security.access import LAUNCHER
 from common.bus.session import REFUSED, AliveSet, client_config, open_session
 from common.run.cli import add_config_arguments, parse_config
@@ -158,7 +158,7 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
               f"{cfg.cluster.actors} actors, {cfg.train.total_steps} steps; logs in {run_dir / 'logs'}",
               flush=True)
         cpu.processes = children.procs
-        monitor = Monitor(session, Keys(cfg.run_id), run_schemas(cfg, with_weights=False), cpu,
+        monitor = Monitor(session, Keys(cfg.run_id), schemas_without_weights(cfg), cpu,
                           cfg.train.total_steps)
         placer = Placer(cfg.cluster.placement, lambda: children.procs, lambda: monitor.progress,
                         lambda text: print(text, flush=True),
