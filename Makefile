@@ -43,10 +43,11 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 	@echo "installed into $(VENV)"
 
-# The import contracts of pyproject.toml (the layers of common/), then every test.
+# The import contracts of pyproject.toml (the layers of common/), then every test, on two
+# workers: the tests on the bus (tests/conftest.py, ON_THE_BUS) one at a time on one of them.
 test: install
 	$(VENV)/bin/lint-imports --no-cache --no-logo
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
 
 # The tests not marked slow (no real cluster, no long training).
 test-fast: install

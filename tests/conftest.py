@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -10,6 +11,17 @@ import pytest
 import torch
 
 from common.config import RunConfig, preset
+
+# Tests that start routers or sessions on fixed loopback ports. `make test` runs two xdist
+# workers (--dist loadgroup): these all go to one of them, one at a time, as their ports assume,
+# while the other takes the rest.
+ON_THE_BUS = pytest.mark.xdist_group("bus")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """One torch thread in each xdist worker: two workers already fill two cores."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        torch.set_num_threads(1)
 
 
 def read_rrd_scalars(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -14,7 +14,9 @@ from common.bus.session import REFUSED, client_config, open_session
 from common.bus.keys import Keys
 from services.launcher.__main__ import router_command, service_commands
 from services.launcher.security import prepare
-from tests.conftest import small_config
+from tests.conftest import ON_THE_BUS, small_config
+
+pytestmark = ON_THE_BUS
 
 PORT = 18500 + os.getpid() % 150
 ENDPOINT = f"tcp/127.0.0.1:{PORT}"

@@ -19,9 +19,9 @@ from common.bus.keys import Keys
 from common.telemetry.metrics import read_metrics
 from services.launcher import security
 from services.launcher.__main__ import pid_alive
-from tests.conftest import read_rrd_scalars
+from tests.conftest import ON_THE_BUS, read_rrd_scalars
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, ON_THE_BUS]
 
 RUN = "it-cluster"
 STEPS = 1200

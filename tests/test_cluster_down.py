@@ -9,9 +9,9 @@ import time
 import pytest
 
 from services.launcher.__main__ import pid_alive
-from tests.conftest import read_rrd_scalars
+from tests.conftest import ON_THE_BUS, read_rrd_scalars
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, ON_THE_BUS]
 PORT = 17950 + os.getpid() % 40
 
 

@@ -16,9 +16,9 @@ import pytest
 
 from common.run import checkpoint
 from services.launcher.__main__ import pid_alive
-from tests.conftest import cluster_up_argv
+from tests.conftest import ON_THE_BUS, cluster_up_argv
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, ON_THE_BUS]
 
 PORT = 18100 + os.getpid() % 300
 

@@ -23,9 +23,9 @@ from common.security.access import LAUNCHER
 from services.launcher import security
 from services.launcher.__main__ import router_command, service_commands, stop_processes
 from services.serial.trainer import SerialTrainer
-from tests.conftest import cluster_up_argv
+from tests.conftest import ON_THE_BUS, cluster_up_argv
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, ON_THE_BUS]
 
 PORT = 17950 + os.getpid() % 40
 # The eval actor, slowed by 3 s per evaluation: far slower than the 150 training steps between

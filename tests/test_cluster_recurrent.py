@@ -9,8 +9,9 @@ import sys
 import pytest
 
 from common.telemetry.metrics import read_metrics
+from tests.conftest import ON_THE_BUS
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, ON_THE_BUS]
 PORT = 17990 + os.getpid() % 9
 STEPS = 600
 

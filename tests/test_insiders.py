@@ -23,6 +23,9 @@ from common.security.access import LAUNCHER
 from services.schemas import schemas_without_weights
 from services.launcher import security
 from services.learner.service import lambda_ahead, lambda_too_old
+from tests.conftest import ON_THE_BUS
+
+pytestmark = ON_THE_BUS
 
 PORT = 18900 + os.getpid() % 90
 

@@ -13,7 +13,10 @@ import pytest
 
 from common.run import checkpoint, rundir
 from common.telemetry.metrics import read_metrics
+from tests.conftest import ON_THE_BUS
 from tests.test_cluster_faults import Launch
+
+pytestmark = ON_THE_BUS
 
 PORT = 18500 + os.getpid() % 300
 SETS = ("train.checkpoint_every=400", "train.eval_every=300", "train.eval_episodes=1")

@@ -14,7 +14,9 @@ from common.security import logins
 from common.bus.session import client_config
 from common.bus.keys import Keys
 from common.security.pki import main as make_certs
+from tests.conftest import ON_THE_BUS
 
+pytestmark = ON_THE_BUS
 
 PORT = 18770 + os.getpid() % 25
 REPO = Path(__file__).resolve().parents[1]

@@ -20,6 +20,9 @@ from common.bus.bounds import actor_share
 from common.bus.intake import Intake
 from common.bus.keys import Keys
 from services.context import run_schemas
+from tests.conftest import ON_THE_BUS
+
+pytestmark = ON_THE_BUS
 
 PORT = 18660 + os.getpid() % 100
 
