@@ -49,10 +49,10 @@ test: install
 	$(VENV)/bin/lint-imports --no-cache --no-logo
 	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
 
-# The tests not marked slow (no real cluster, no long training).
+# The tests not marked slow (no real cluster, no long training), on two workers as above.
 test-fast: install
 	$(VENV)/bin/lint-imports --no-cache --no-logo
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not slow"
 
 # Inject each bug of mutants/catalogue.py into a scratch copy and check the fast tests catch it.
 mutants: install
