@@ -14,8 +14,9 @@ import pytest
 import zenoh
 
 from common.security.access import LAUNCHER
-from common.bus.session import client_config
+from common.bus.session import client_config, open_session
 from common.bus.keys import Keys
+from common.config import preset
 from common.telemetry.metrics import read_metrics
 from services.launcher import security
 from services.launcher.__main__ import pid_alive
@@ -82,14 +83,6 @@ def cluster(tmp_path_factory):
                    for r in session.get(keys.all_status, timeout=2.0) if r.ok]
         return {f"{b['service']}-{b['instance']}": b for b in replies}
     wait_for(lambda: expected <= set(statuses()), 60, "every service's status")
-    # Started now, while the run is surely on and every service answers status queries: it
-    # needs a few seconds to import torch before it asks them for their config, and a short run
-    # can be over by then.
-    conflicting = subprocess.Popen(
-        [sys.executable, "-m", "services.learner", "--config", str(run_dir / "config.json"),
-         "--instance", "9", "--connect", f"tcp/127.0.0.1:{PORT}", "--credentials",
-         str(run_dir / "secrets" / "learner-0.json"), "--set", "pomdp.history_length=2"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     # Bad payloads under a service's own credentials on its own keys: dropped and counted.
     lam = {"schema": "bagsac.lambda", "version": 1, "sender": "ensemble-0", "env_step": 1,
@@ -116,14 +109,11 @@ def cluster(tmp_path_factory):
     time.sleep(1.0)  # the bad payloads reach every service; train actors stop at the run's end
     status = statuses()
     outsider_refused = _try_open(run_dir, None) is None
-    conflicting_out, conflicting_err = conflicting.communicate(timeout=120)
-    conflicting = subprocess.CompletedProcess(conflicting.args, conflicting.returncode,
-                                              conflicting_out, conflicting_err)
     out, _ = launcher.communicate(timeout=600)
     for s in (session, actor0, ensemble):
         s.close()
     return {"runs": runs, "run_dir": run_dir, "launcher": launcher, "output": out,
-            "status": status, "conflicting": conflicting, "outsider_refused": outsider_refused}
+            "status": status, "outsider_refused": outsider_refused}
 
 
 def _try_open(run_dir: Path, name: str | None):
@@ -255,10 +245,37 @@ def test_bad_payloads_were_dropped_and_counted_and_forged_ones_never_arrived(clu
     assert logs.count("dropped a payload on bagsac/it-cluster/transitions/actor-0") == 1
 
 
-def test_a_service_with_another_config_refuses_to_join(cluster):
-    proc = cluster["conflicting"]
-    assert proc.returncode == 2
-    assert "pomdp.history_length: 2 here, 3 in" in proc.stderr
+def test_a_service_with_another_config_refuses_to_join(tmp_path):
+    """A learner started with another history length than the run's services is refused before
+    it opens anything in the run directory. The running service is the test's own status
+    queryable, answering with the run's config as every service does, for as long as the
+    learner takes to start."""
+    port, run_id = PORT + 1, "conflict"
+    cfg = preset("bagsac", "moderate")
+    cfg.run_id, cfg.runs_dir, cfg.cluster.secure = run_id, str(tmp_path), False
+    config_path = tmp_path / "config.json"
+    config_path.write_text(json.dumps(cfg.validate().to_dict()))
+    endpoint, keys = f"tcp/127.0.0.1:{port}", Keys(run_id)
+    router = subprocess.Popen([sys.executable, "-m", "services.router", "--listen", endpoint],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    session = open_session([endpoint], timeout_s=60)
+    status = json.dumps({"service": "ensemble", "instance": "0", "ready": True, "config": cfg.to_dict()})
+    queryable = session.declare_queryable(keys.status("ensemble", "0"),
+                                          lambda query: query.reply(keys.status("ensemble", "0"), status))
+    try:
+        proc = subprocess.run([sys.executable, "-m", "services.learner", "--config", str(config_path),
+                               "--connect", endpoint, "--set", "pomdp.history_length=2"],
+                              capture_output=True, text=True, timeout=120)
+    finally:
+        queryable.undeclare()
+        session.close()
+        router.terminate()
+        router.wait(timeout=30)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "config error: learner-0 refuses to join run conflict: pomdp.history_length: 2 here, 3 in "
+        "ensemble-0")
+    assert not (tmp_path / run_id).exists()
 
 
 def test_nothing_is_left_running(cluster):
