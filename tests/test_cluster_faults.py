@@ -14,7 +14,12 @@ from pathlib import Path
 
 import pytest
 
+from common.bus.keys import Keys
+from common.bus.session import open_session
+from common.bus.wire import WireError, decode, encode
+from common.config import preset
 from common.run import checkpoint
+from services.context import run_schemas
 from services.launcher.__main__ import pid_alive
 from tests.conftest import ON_THE_BUS, cluster_up_argv
 
@@ -146,12 +151,6 @@ def test_an_ensemble_sends_its_newest_lambda_and_models_again_in_a_quiet_run(tmp
     in flight) holds its actors back, so nothing would make the ensemble send again: it must
     send them again by itself. Here the learner's part is played by the test, which listens only
     from after the ensemble's join, where it sent both."""
-    from common.bus.keys import Keys
-    from common.bus.session import open_session
-    from common.bus.wire import WireError, decode, encode
-    from common.config import preset
-    from services.context import run_schemas
-
     port, run_dir = PORT + 4, tmp_path / "quiet"
     cfg = preset("bagsac-row", "moderate", total_steps=2000)
     cfg.run_id, cfg.runs_dir, cfg.cluster.secure = "quiet", str(tmp_path), False
