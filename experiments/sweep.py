@@ -10,8 +10,8 @@ machine's CPUs cut into `--jobs` parts, so at most one run per CPU), and the clu
 placement arranges its processes inside them: a paper-protocol cluster keeps 1.0-1.5 of 2
 cores busy, so two at a time use the rest. A queued run that another sweep sharing the runs
 directory has finished or holds by the time it is reached is skipped, and each cluster's
-router takes the first free port from 7800 + its slot, so sweeps may share a machine too. Overall progress and
-an ETA are printed every `--refresh` seconds.
+router takes the first free port from 7800 + its slot, so sweeps may share a machine too.
+Overall progress and an ETA are printed every `--refresh` seconds.
 """
 
 from __future__ import annotations
@@ -79,7 +79,6 @@ def resumable(spec: RunSpec, runs_dir: Path, mode: str) -> bool:
             and rundir.checkpoint_path(runs_dir / spec.run_id, process).exists())
 
 
-
 def free_port(start: int, tries: int = 100) -> int:
     """The first port from `start` that nothing on 127.0.0.1 holds (another sweep's router,
     say), for a cluster's router; RuntimeError when none of `tries` is free."""
@@ -92,6 +91,7 @@ def free_port(start: int, tries: int = 100) -> int:
             return port
     raise RuntimeError(f"no free port on 127.0.0.1 in {start}-{start + tries - 1} for a cluster's router")
 
+
 def command(spec: RunSpec, mode: str, runs_dir: Path, slot: int, actors: int,
             resume: bool = False) -> list[str]:
     config = (["--config", str(runs_dir / spec.run_id / "config.json"), "--resume"] if resume
@@ -102,7 +102,6 @@ def command(spec: RunSpec, mode: str, runs_dir: Path, slot: int, actors: int,
     return [sys.executable, "-m", "services.launcher", "up", *config, "--runs-dir",
             str(runs_dir), *([] if resume else ["--actors", str(actors)]),
             "--port", str(free_port(CLUSTER_BASE_PORT + slot)), "--refresh", "30"]
-
 
 
 def last_env_step(run_dir: Path) -> int:
