@@ -26,6 +26,10 @@ pytestmark = [pytest.mark.slow, ON_THE_BUS]
 
 RUN = "it-cluster"
 STEPS = 1200
+# Updates start at sac.learning_starts = 256; the actors may run cluster.actor_lead = 256 env
+# steps ahead of the learner's updates, so the ensemble can calibrate (at WARMUP) before the
+# learner has updated at all when the warmup ends within the lead: WARMUP leaves a margin.
+WARMUP = 600
 PORT = 17400 + os.getpid() % 500
 
 
@@ -63,7 +67,7 @@ def cluster(tmp_path_factory):
     argv = [sys.executable, "-m", "services.launcher", "up", "--method", "bagsac-row",
             "--level", "moderate", "--steps", str(STEPS), "--run-id", RUN, "--runs-dir", str(runs),
             "--port", str(PORT), "--refresh", "1",
-            "--set", "guidance.warmup_steps=300", "--set", "train.eval_every=600",
+            "--set", f"guidance.warmup_steps={WARMUP}", "--set", "train.eval_every=600",
             "--set", "train.eval_episodes=1", "--set", "sac.hidden_size=64",
             "--set", "env.highway_config={\"duration\": 6}"]
     launcher = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -222,7 +226,7 @@ def test_rrd_files_hold_lambda_disagreement_and_returns(cluster):
     ensemble = read_rrd_scalars(run_dir / "ensemble-0.rrd")
     lam_steps, lam = ensemble["/guidance/lambda"]
     assert lam_steps.tolist() == list(range(STEPS))
-    assert np.all(lam[:300] == 0.5) and lam[300:].min() < 0.5
+    assert np.all(lam[:WARMUP] == 0.5) and lam[WARMUP:].min() < 0.5
     assert "/disagreement/log10_u" in ensemble and "/disagreement/log10_u_hi" in ensemble
     assert "/returns/episode/actor-0" in read_rrd_scalars(run_dir / "actor-0.rrd")
     assert "/returns/eval" in read_rrd_scalars(run_dir / "actor-eval.rrd")
