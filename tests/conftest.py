@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +24,24 @@ def pytest_configure(config: pytest.Config) -> None:
     """One torch thread in each xdist worker: two workers already fill two cores."""
     if os.environ.get("PYTEST_XDIST_WORKER"):
         torch.set_num_threads(1)
+
+
+def settled(fetch: Callable[[], dict], done: Callable[[dict], bool], timeout_s: float = 30.0) -> dict:
+    """`fetch()` once `done` holds for it, or its last value after `timeout_s`: the asserts on
+    it then show what differed."""
+    deadline = time.monotonic() + timeout_s
+    value = fetch()
+    while not done(value) and time.monotonic() < deadline:
+        time.sleep(0.25)
+        value = fetch()
+    return value
+
+
+def drops_of_receivers(statuses: dict[str, dict]) -> dict[str, int]:
+    """Payloads the learner and the ensemble have dropped so far, per service, from their
+    status replies (0 for a service that did not answer)."""
+    return {name: sum(statuses.get(name, {}).get("dropped", {}).values())
+            for name in ("learner-0", "ensemble-0")}
 
 
 def read_rrd_scalars(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:

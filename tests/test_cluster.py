@@ -20,7 +20,7 @@ from common.config import preset
 from common.telemetry.metrics import read_metrics
 from services.launcher import security
 from services.launcher.__main__ import pid_alive
-from tests.conftest import ON_THE_BUS, read_rrd_scalars
+from tests.conftest import ON_THE_BUS, drops_of_receivers, read_rrd_scalars, settled
 
 pytestmark = [pytest.mark.slow, ON_THE_BUS]
 
@@ -110,8 +110,10 @@ def cluster(tmp_path_factory):
     for key, payload in forged.items():
         actor0.put(key, payload)
 
-    time.sleep(1.0)  # the bad payloads reach every service; train actors stop at the run's end
-    status = statuses()
+    def dropped_and_under_way(status):  # the bad payloads counted, a quarter of the run done
+        return (drops_of_receivers(status) == {"learner-0": 6, "ensemble-0": 4}
+                and status.get("learner-0", {}).get("env_steps", 0) >= STEPS // 4)
+    status = settled(statuses, dropped_and_under_way)
     outsider_refused = _try_open(run_dir, None) is None
     out, _ = launcher.communicate(timeout=600)
     for s in (session, actor0, ensemble):

@@ -23,7 +23,7 @@ from common.security.access import LAUNCHER
 from services.schemas import schemas_without_weights
 from services.launcher import security
 from services.learner.service import lambda_ahead, lambda_too_old
-from tests.conftest import ON_THE_BUS
+from tests.conftest import ON_THE_BUS, drops_of_receivers, settled
 
 pytestmark = ON_THE_BUS
 
@@ -159,8 +159,7 @@ def test_insider_probes_on_a_live_run_are_refused_by_both_receivers(tmp_path):
     ensemble.put(keys.lam, wire.encode(schemas.lam, {  # a lambda_t from the future
         "sender": "ensemble-0", "env_step": steps, "lambda": 0.5, "u": 1.0, "u_lo": None,
         "u_hi": None, "calibrated": True}, {}), congestion_control=zenoh.CongestionControl.BLOCK)
-    time.sleep(3.0)
-    status = statuses()
+    status = settled(statuses, lambda st: drops_of_receivers(st) == {"learner-0": 6, "ensemble-0": 5})
     out, _ = launcher.communicate(timeout=600)
     for s in (watcher, actor0, ensemble):
         s.close()
