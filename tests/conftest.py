@@ -6,6 +6,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from typing import TypeVar
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from common.config import RunConfig, preset
 # workers (--dist loadgroup): these all go to one of them, one at a time, as their ports assume,
 # while the other takes the rest.
 ON_THE_BUS = pytest.mark.xdist_group("bus")
+T = TypeVar("T")
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -26,7 +28,7 @@ def pytest_configure(config: pytest.Config) -> None:
         torch.set_num_threads(1)
 
 
-def settled(fetch: Callable[[], dict], done: Callable[[dict], bool], timeout_s: float = 30.0) -> dict:
+def settled(fetch: Callable[[], T], done: Callable[[T], bool], timeout_s: float = 30.0) -> T:
     """`fetch()` once `done` holds for it, or its last value after `timeout_s`: the asserts on
     it then show what differed."""
     deadline = time.monotonic() + timeout_s

@@ -14,7 +14,7 @@ from common.bus.session import REFUSED, client_config, open_session
 from common.bus.keys import Keys
 from services.launcher.__main__ import router_command, service_commands
 from services.launcher.security import prepare
-from tests.conftest import ON_THE_BUS, small_config
+from tests.conftest import ON_THE_BUS, settled, small_config
 
 pytestmark = ON_THE_BUS
 
@@ -83,8 +83,9 @@ def test_an_actor_cannot_put_what_belongs_to_the_learner_ensemble_or_another_act
     learner.put(keys.weights, b"real")  # positive controls: the rightful senders get through
     session("ensemble-0").put(keys.lam, b"real")
     actor0.put(keys.transitions("actor-0"), b"real")
-    time.sleep(1.0)
     received = {k: got for k, (got, _) in {**at_actor1, **at_learner}.items()}
+    settled(lambda: received, lambda r: all(r[k] for k in (keys.weights, keys.lam, keys.all_transitions)), 10)
+    time.sleep(0.2)  # and a moment for any forged put let through: all went before the real ones
     assert received[keys.weights] == [(keys.weights, b"real")]
     assert received[keys.lam] == [(keys.lam, b"real")]
     assert received[keys.all_transitions] == [(keys.transitions("actor-0"), b"real")]

@@ -14,7 +14,7 @@ from common.security import logins
 from common.bus.session import client_config
 from common.bus.keys import Keys
 from common.security.pki import main as make_certs
-from tests.conftest import ON_THE_BUS
+from tests.conftest import ON_THE_BUS, settled
 
 pytestmark = ON_THE_BUS
 
@@ -67,7 +67,8 @@ def test_mutual_tls_admits_the_runs_certificates_and_access_control_follows_comm
     time.sleep(0.5)
     session("ensemble-0").put(keys.weights, b"forged")  # admitted, but not the learner
     session("learner-0").put(keys.weights, b"real")
-    time.sleep(0.7)
+    settled(lambda: got, lambda g: b"real" in g, 10)
+    time.sleep(0.2)  # and a moment for the forged one, sent first, had it been let through
     assert got == [b"real"]
 
 
