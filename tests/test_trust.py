@@ -20,7 +20,7 @@ from common.bus.bounds import actor_share
 from common.bus.intake import Intake
 from common.bus.keys import Keys
 from services.context import run_schemas
-from tests.conftest import ON_THE_BUS
+from tests.conftest import ON_THE_BUS, settled
 
 pytestmark = ON_THE_BUS
 
@@ -150,8 +150,12 @@ def test_the_sender_is_the_key_not_the_payload(sessions, schemas):
     claim = wire.encode(schemas.transitions, {"sender": "actor-0", "seq": 0, "first_batch": True}, batch())
     sender.put(keys.transitions("actor-1"), claim)
     sender.put(keys.transitions("outsider"), claim)
-    time.sleep(0.5)
-    messages = box.drain()
+    messages = []
+
+    def drops_after_draining():
+        messages.extend(box.drain())
+        return node.drops.counts
+    settled(drops_after_draining, lambda counts: UNKNOWN_SENDER in counts, 10)  # the last one sent
     assert [m.origin for m in messages] == ["actor-1"]
     assert node.drops.counts == {UNKNOWN_SENDER: 1}
     node.close()
@@ -169,7 +173,7 @@ def test_latest_only_inboxes_keep_the_newest_and_never_hold_back(sessions, schem
         sender.put(keys.eval, wire.encode(schemas.control, {"sender": "x", "command": "c",
                                                             "reason": str(i)}, {}))
     sender.put(keys.lam, b"probe")
-    time.sleep(0.5)
+    settled(lambda: probe, bool, 10)  # sent after the ten
     assert probe == [b"probe"]  # the ring dropped the oldest rather than stall the session
     assert [m.scalars["reason"] for m in box.drain()] == ["9"]
     probe_sub.undeclare()
