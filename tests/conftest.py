@@ -6,8 +6,8 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from typing import TypeVar
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import pytest
