@@ -52,13 +52,11 @@ def plain_batch(n=8, sender="actor-1", reward=0.5) -> bytes:
 
 
 def wait_for(predicate, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        result = predicate()
-        if result:
-            return result
-        time.sleep(0.25)
-    raise AssertionError(f"timed out waiting for {what}")
+    """The first true value of `predicate()`; fails the test after `timeout` seconds."""
+    result = settled(predicate, bool, timeout)
+    if not result:
+        raise AssertionError(f"timed out waiting for {what}")
+    return result
 
 
 @pytest.fixture(scope="module")
