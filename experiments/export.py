@@ -2,9 +2,10 @@
 small enough to commit, from which `experiments.report --results` gives the same tables.
 
 `<out>/<run_id>/` holds
-- `config.json`, `summary.json` and, with blind spells and an ensemble, `onsets.json`
-  (lambda_t and log10 u_t around blind-spell onsets, common.run.onsets): the run's own files,
-  unchanged;
+- `config.json`, `summary.json`, `provenance.json` (the code commit, library versions, machine
+  and mode that made it, common.run.provenance; absent from runs made before it existed) and,
+  with blind spells and an ensemble, `onsets.json` (lambda_t and log10 u_t around blind-spell
+  onsets, common.run.onsets): the run's own files, unchanged;
 - `evals.jsonl`: every eval record of its metrics.jsonl, by env step;
 - `trace.csv`: header `env_step,lambda,u,u_lo,u_hi`, at most 2,000 step records evenly spaced
   over the run (first and last kept), values to 4 significant digits. An empty cell repeats
@@ -33,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.run import provenance
 from experiments.runs import EVALS, META, ONSETS, TRACE, TRACE_COLUMNS, UnreadableRun, load_run
 
 MAX_POINTS = 2000
@@ -75,8 +77,9 @@ def export_run(run_dir: Path, out: Path) -> Path:
     tmp = out / f".{run.run_id}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for name in ("config.json", "summary.json") + ((ONSETS,) if (run_dir / ONSETS).exists() else ()):
-        shutil.copyfile(run_dir / name, tmp / name)
+    for name in ("config.json", "summary.json", ONSETS, provenance.FILENAME):
+        if (run_dir / name).exists():
+            shutil.copyfile(run_dir / name, tmp / name)
     (tmp / EVALS).write_text("".join(json.dumps(e) + "\n" for e in run.evals))
     (tmp / TRACE).write_text(trace_csv(downsample(run.trace)))
     meta = {"made": run.made, "step_records": len(run.trace),

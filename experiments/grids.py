@@ -23,14 +23,23 @@ UNGUIDED = ("sac", "gru-sac")  # no teacher, so no lambda_t
 GUIDED_CLAIMS = tuple(m for m in CLAIMS_METHODS if m not in UNGUIDED)
 PAPER_STEPS = 50_000
 PAPER_ENV = "highway-v0"
+SHARED_WARMUP_MODES = ("fixed", "linear")  # the schedules guidance.shared_warmup changes
+# The warmup factorial: the ensemble trained during the W = 800 warmup (or from its end) x GSAC
+# updates during it (from sac.learning_starts = 256, or from its end)
+WARMUP_CELLS = {"ensemble and GSAC train": (),
+                "GSAC only": (("ensemble.train_start", 800),),
+                "ensemble only": (("sac.learning_starts", 800),),
+                "neither": (("ensemble.train_start", 800), ("sac.learning_starts", 800))}
 
 # Short names of overridden fields in run ids.
 OVERRIDE_TAGS = {
     "ensemble.num_members": "N", "pomdp.history_length": "K", "guidance.warmup_steps": "W",
     "guidance.lambda_max": "lmax", "pomdp.occlusion_mode": "occ", "pomdp.mean_burst_length": "L",
     "train.eval_every": "ev", "train.eval_episodes": "ep", "env.normalize": "norm",
-    "sac.update": "upd-",
+    "sac.update": "upd-", "ensemble.train_start": "ets", "sac.learning_starts": "ls",
+    "guidance.shared_warmup": "sw",
 }
+MODES = ("serial", "cluster")
 
 
 @dataclass(frozen=True)
@@ -43,35 +52,44 @@ class RunSpec:
     env_id: str = PAPER_ENV
     steps: int = PAPER_STEPS
     overrides: tuple[tuple[str, Any], ...] = field(default_factory=tuple)
+    mode: str = "cluster"  # or serial, Algorithm 1 in one process: its run id ends -serial
+    repeat: str = ""  # the cell made again beside its first run: the run id ends -rep<repeat>
 
     @property
     def run_id(self) -> str:
         tags = "".join(f"-{OVERRIDE_TAGS.get(k, k.split('.')[-1])}{v}" for k, v in self.overrides)
         steps = f"{self.steps // 1000}k" if self.steps % 1000 == 0 else str(self.steps)
+        tags += ("-serial" if self.mode == "serial" else "") + \
+            (f"-rep{self.repeat}" if self.repeat else "")
         return f"{self.method}-{self.level}-{env_short(self.env_id)}-s{self.seed}-{steps}{tags}"
 
     def config(self, runs_dir: str) -> RunConfig:
         cfg = preset(self.method, self.level, self.env_id, self.seed, self.steps)
         for dotted, value in self.overrides:
             set_field(cfg, dotted, value)
-        cfg.run_id, cfg.runs_dir = self.run_id, runs_dir
+        cfg.run_id, cfg.runs_dir, cfg.repeat = self.run_id, runs_dir, self.repeat
         return cfg.validate()
 
     def cli_args(self) -> list[str]:
         """Flags that rebuild this run's config with the shared CLI."""
         args = ["--method", self.method, "--level", self.level, "--env", self.env_id,
                 "--seed", str(self.seed), "--steps", str(self.steps), "--run-id", self.run_id]
-        for dotted, value in self.overrides:
+        for dotted, value in self.overrides + ((("repeat", self.repeat),) if self.repeat else ()):
             args += ["--set", f"{dotted}={value}"]
         return args
 
 
 def _non_default(method: str, overrides) -> tuple[tuple[str, Any], ...]:
-    """Drop overrides that restate the preset's value, so equal runs get equal ids."""
+    """Drop overrides that restate the preset's value (or, like a shared warmup, change
+    nothing in it), so equal runs get equal ids."""
     base = preset(method)
     kept = []
     for dotted, value in overrides:
         section, name = dotted.split(".")
+        if dotted == "guidance.shared_warmup" and base.guidance.mode not in SHARED_WARMUP_MODES:
+            continue
+        if dotted == "ensemble.train_start" and not base.ensemble.enabled:
+            continue
         if getattr(getattr(base, section), name) != value:
             kept.append((dotted, value))
     return tuple(kept)
@@ -131,6 +149,12 @@ def _grids() -> dict[str, list[RunSpec]]:
                                    env_id="highway-fast-v0", steps=10_000),
         "severe-fast-10k": cross(PAPER_METHODS + ("bagsac-state",), severe, PAPER_SEEDS,
                                  env_id="highway-fast-v0", steps=10_000),
+        # Which warmup reproduces the paper's lambda_t collapse (bagsac, seed 42, 10K steps)
+        "warmup-factorial": cross(("bagsac",), ("severe", "mild"), (42,),
+                                  list(WARMUP_CELLS.values()), steps=10_000),
+        # Algorithm 1 as written beside the cluster's main table: run with --mode serial
+        "synchronous": cross(ALL_METHODS, severe, PAPER_SEEDS)
+        + cross(("sac", "fixed", "gsac", "bagsac"), moderate, PAPER_SEEDS),
     }
     grids["ablations"] = [s for name, g in grids.items() if name.startswith("ablation-") for s in g]
     grids["paper"] = list(dict.fromkeys(grids["main"] + grids["ablations"]))

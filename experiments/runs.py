@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from common.config import RunConfig, config_differences, from_saved, lookup, preset
+from common.run import provenance
 from common.telemetry.metrics import read_metrics
 
 LAST_N = 5
@@ -29,7 +30,7 @@ TRACE_COLUMNS = ("env_step", "lambda", "u", "u_lo", "u_hi", "lambda_rows_mean")
 META, EVALS, TRACE = "meta.json", "evals.jsonl", "trace.csv"
 ONSETS = "onsets.json"  # common.run.onsets, written by the ensemble (or serial trainer)
 # fields that never make a run a variant of its method
-NOT_A_VARIANT = {"run_id", "method", "runs_dir", "pomdp.level", "env.env_id", "train.seed",
+NOT_A_VARIANT = {"run_id", "repeat", "method", "runs_dir", "pomdp.level", "env.env_id", "train.seed",
                  "train.total_steps", "train.progress_every", "train.torch_threads",
                  "train.eval_every", "train.eval_episodes", "train.log_every", "env.accelerated",
                  "env.compiled"}
@@ -75,6 +76,7 @@ class Run:
     summary: dict[str, Any] = field(default_factory=dict)  # summary.json, {} while unfinished
     ignored: tuple[str, ...] = ()  # config fields of an older version, no longer known: ignored
     onsets: dict[str, Any] = field(default_factory=dict)  # onsets.json (blind spells), {} if none
+    provenance: dict[str, Any] = field(default_factory=dict)  # provenance.json, {} if none (older)
 
     @property
     def method(self) -> str:
@@ -87,6 +89,24 @@ class Run:
     @property
     def seed(self) -> int:
         return self.cfg.train.seed
+
+    @property
+    def mode(self) -> str:
+        """serial or cluster: from provenance.json, else (older runs) cluster where the summary
+        has the cluster's policy lag."""
+        if self.provenance.get("mode") in provenance.MODES:
+            return self.provenance["mode"]
+        return "cluster" if "policy_lag" in self.summary else "serial"
+
+    @property
+    def code(self) -> str:
+        """The short commit that made the run (common.run.provenance.code_label)."""
+        return provenance.code_label(self.provenance)
+
+    @property
+    def repeat(self) -> str:
+        """The repeat tag of a run made again beside an existing cell ("" for the first)."""
+        return self.cfg.repeat
 
     @property
     def finished(self) -> bool:
@@ -205,6 +225,7 @@ def load_run(run_dir: Path) -> Run:
         raise UnreadableRun(f"{type(exc).__name__}: {exc}") from None
     run.ignored = tuple(ignored)
     run.onsets = _read_json(run_dir / ONSETS)
+    run.provenance = provenance.read(run_dir)
     return run
 
 

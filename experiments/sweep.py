@@ -1,5 +1,8 @@
 """`python -m experiments.sweep GRID [--jobs N] [--mode serial|cluster] [--update U]
-[--shard K/N]`: run a named grid, or one shard of it.
+[--shard K/N] [--repeat TAG]`: run a named grid, or one shard of it.
+
+A serial run's id ends `-serial` and a repeat's `-rep<TAG>`, so the same cell made serially,
+on the cluster, or again under a tag are runs of their own, reported side by side.
 
 Runs already complete (status done in `summary.json`, beside a config equal to the spec's,
 under the runs directory or as a compact result under `--results`) are skipped, so an
@@ -25,7 +28,7 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from common.run import rundir
@@ -242,12 +245,16 @@ def main(argv: list[str] | None = None) -> int:
                         help="compact results whose runs count as done (default results/)")
     parser.add_argument("--shard", metavar="K/N",
                         help="run every N-th run of the grid from the K-th (K = 0..N-1)")
+    parser.add_argument("--repeat", metavar="TAG", default="",
+                        help="make every run again beside its first, under run ids ending -repTAG")
     args = parser.parse_args(argv)
+    if not args.repeat.isalnum() and args.repeat:
+        parser.error(f"--repeat: letters and digits only, got {args.repeat!r}")
     # Ctrl-C or SIGTERM stops the running runs, also when started in the background (where
     # SIGINT is inherited ignored) or by a supervisor that sends SIGTERM
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
-    specs = grid(args.grid, args.update)
+    specs = [replace(s, mode=args.mode, repeat=args.repeat) for s in grid(args.grid, args.update)]
     if args.shard:
         try:
             specs = shard(specs, args.shard)

@@ -49,6 +49,7 @@ class DisagreementEnsemble:
         self.replay = ReplayBuffer(ens.buffer_size, {"input": (in_dim,), "target": (self.state_dim,)},
                                    seed)
         self.updates = 0
+        self.steps = 0  # train_step calls, one per scored transition (for ensemble.train_start)
 
     def target(self, transitions: dict[str, np.ndarray]) -> np.ndarray:
         """The prediction target of each transition: o_{t+1} or s_{t+1}."""
@@ -71,22 +72,27 @@ class DisagreementEnsemble:
         return u
 
     def state_dict(self) -> dict:
-        """Models, optimiser, replay and step count (for a checkpoint)."""
+        """Models, optimiser, replay and counts (for a checkpoint)."""
         return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "replay": self.replay.state_dict(), "updates": self.updates}
+                "replay": self.replay.state_dict(), "updates": self.updates,
+                "steps": self.steps}
 
     def load_state_dict(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.replay.load_state_dict(state["replay"])
         self.updates = state["updates"]
+        # older checkpoints: every run then trained from the first transition (train_start 0)
+        self.steps = state.get("steps", self.updates)
 
     def train_step(self) -> float | None:
         """One Adam step, each member on its own uniform minibatch (drawn with replacement from
-        whatever the replay holds, so training starts with the first transition, as in
-        Algorithm 1); None only while the replay is empty. The gradient of the summed members'
+        whatever the replay holds, so by default training starts with the first transition, as
+        in Algorithm 1); None for the first `ensemble.train_start` calls (one per scored
+        transition) and while the replay is empty. The gradient of the summed members'
         MSE is written out (BatchedEnsemble.backward), as autograd would find it."""
-        if self.replay.size == 0:
+        self.steps += 1
+        if self.replay.size == 0 or self.steps <= self.cfg.ensemble.train_start:
             return None
         batch = self.replay.rows_at(
             self.replay.sample_index((self.model.members, self.cfg.ensemble.batch_size)))

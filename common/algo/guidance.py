@@ -91,45 +91,64 @@ class NoGuidance(Schedule):
         return 0.0
 
 
+def shared_warmup(cfg: GuidanceConfig) -> int:
+    """Env steps a fixed or linear schedule holds lambda_max: W under guidance.shared_warmup."""
+    return cfg.warmup_steps if cfg.shared_warmup else 0
+
+
+def shared_warmup_text(cfg: GuidanceConfig) -> str:
+    return f", after a warmup of W = {cfg.warmup_steps} steps at lambda_max" \
+        if cfg.shared_warmup else ""
+
+
 class FixedLambda(Schedule):
+    """lambda_t = lambda_fixed (lambda_max for the first `hold` steps: a shared warmup)."""
+
     mode = "fixed"
 
-    def __init__(self, value: float):
-        self.value = value
+    def __init__(self, value: float, hold: int = 0, lambda_max: float = 0.0):
+        self.value, self.hold, self.lambda_max = value, hold, lambda_max
 
     @classmethod
     def from_config(cls, cfg: GuidanceConfig, total_steps: int) -> "FixedLambda":
-        return cls(cfg.lambda_fixed)
+        return cls(cfg.lambda_fixed, shared_warmup(cfg), cfg.lambda_max)
 
     @classmethod
     def lambda_range(cls, cfg: GuidanceConfig) -> tuple[float, float]:
+        if cfg.shared_warmup:
+            return min(cfg.lambda_fixed, cfg.lambda_max), max(cfg.lambda_fixed, cfg.lambda_max)
         return cfg.lambda_fixed, cfg.lambda_fixed
 
     @classmethod
     def describe(cls, cfg: GuidanceConfig) -> str:
-        return f"fixed at {cfg.lambda_fixed}"
+        return f"fixed at {cfg.lambda_fixed}{shared_warmup_text(cfg)}"
 
     def __call__(self, env_step: int, u: float | None = None) -> float:
-        return self.value
+        return self.lambda_max if env_step < self.hold else self.value
 
 
 class LinearDecay(Schedule):
-    """lambda_t = lambda_max (1 - t/T) + lambda_min t/T, clamped at t = T."""
+    """lambda_t = lambda_max (1 - t/T) + lambda_min t/T, clamped at t = T (lambda_max for the
+    first `hold` steps: a shared warmup)."""
 
     mode, bounded = "linear", True
 
-    def __init__(self, lambda_min: float, lambda_max: float, total_steps: int):
+    def __init__(self, lambda_min: float, lambda_max: float, total_steps: int, hold: int = 0):
         self.lambda_min, self.lambda_max, self.total = lambda_min, lambda_max, total_steps
+        self.hold = hold
 
     @classmethod
     def from_config(cls, cfg: GuidanceConfig, total_steps: int) -> "LinearDecay":
-        return cls(cfg.lambda_min, cfg.lambda_max, total_steps)
+        return cls(cfg.lambda_min, cfg.lambda_max, total_steps, shared_warmup(cfg))
 
     @classmethod
     def describe(cls, cfg: GuidanceConfig) -> str:
-        return f"linear decay from {cfg.lambda_max} to {cfg.lambda_min} over the run"
+        return (f"linear decay from {cfg.lambda_max} to {cfg.lambda_min} over the run"
+                f"{shared_warmup_text(cfg)}")
 
     def __call__(self, env_step: int, u: float | None = None) -> float:
+        if env_step < self.hold:
+            return self.lambda_max
         frac = min(max(env_step / self.total, 0.0), 1.0)
         return self.lambda_max * (1.0 - frac) + self.lambda_min * frac
 

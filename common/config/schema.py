@@ -107,6 +107,10 @@ class EnsembleConfig:
     batch_size: int = 256
     buffer_size: int = 50_000
     target: str = "obs"
+    # env steps (transitions scored) before the members' first update; 0: from the first
+    # transition. guidance.warmup_steps: the warmup's u_t, and so u_lo and u_hi, come from the
+    # members at their random init
+    train_start: int = 0
 
 
 @dataclass
@@ -133,6 +137,10 @@ class GuidanceConfig:
     lambda_min: float = 0.01
     lambda_max: float = 0.5
     warmup_steps: int = 800
+    # every guided schedule (fixed and linear too) holds lambda_max for the first warmup_steps:
+    # the paper's "lambda_t held at lambda_max; the replay buffer is thus seeded identically
+    # across guided methods" (Sec. 4.1). False: only adaptive and threshold have a warmup
+    shared_warmup: bool = False
     low_percentile: float = 10.0
     high_percentile: float = 90.0
 
@@ -192,6 +200,7 @@ class RunConfig:
 
     method: str = "bagsac"
     run_id: str = ""
+    repeat: str = ""  # a tag for a run made again beside an existing cell (its id ends -rep<tag>)
     runs_dir: str = "runs"
     env: EnvConfig = field(default_factory=EnvConfig)
     pomdp: PomdpConfig = field(default_factory=PomdpConfig)

@@ -76,6 +76,8 @@ def validate_ensemble(cfg: RunConfig) -> None:
     for name in ("num_members", "hidden_size", "num_layers", "batch_size", "buffer_size"):
         _require(getattr(ens, name) >= 1, f"ensemble.{name}", "must be >= 1")
     _positive(ens.lr, "ensemble.lr")
+    _require(isinstance(ens.train_start, int) and ens.train_start >= 0, "ensemble.train_start",
+             f"must be an integer >= 0, got {ens.train_start!r}")
     _require(ens.target in ENSEMBLE_TARGETS, "ensemble.target",
              f"must be one of {ENSEMBLE_TARGETS}, got {ens.target!r}")
     if not cfg.sac.guided:
@@ -155,3 +157,5 @@ def validate(cfg: RunConfig) -> None:
         section(cfg)
     _require(all(c.isalnum() or c in "-_." for c in cfg.run_id), "run_id",
              f"may hold only letters, digits, '-', '_' and '.', got {cfg.run_id!r}")
+    _require(all(c.isalnum() for c in cfg.repeat), "repeat",
+             f"may hold only letters and digits, got {cfg.repeat!r}")

@@ -22,6 +22,7 @@ from typing import Any
 import zenoh
 
 from common.run import procstat
+from common.run import provenance
 from common.run import rundir
 from common.run import summary as run_summary
 from common.run.summary import RunSummary
@@ -136,6 +137,7 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
         return 2
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_path = rundir.write_config(run_dir, cfg)
+    provenance.record(run_dir, "cluster", args.resume)
     (Path(cfg.runs_dir) / CURRENT).write_text(cfg.run_id + "\n")
     endpoint = f"tcp/127.0.0.1:{args.port}"
     bus = security.prepare(run_dir, cfg)

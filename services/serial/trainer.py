@@ -17,6 +17,7 @@ import torch
 
 from common.run import builder
 from common.run import checkpoint
+from common.run import provenance
 from common.run.summary import RunSummary
 from common.run.throughput import Throughput
 from common.run import rundir
@@ -50,6 +51,7 @@ class SerialTrainer:
         self.ownership = rundir.own(self.run_dir, "serial")  # held until close()
         rundir.prepare(self.run_dir, cfg, resume, "serial")
         rundir.write_config(self.run_dir, cfg)
+        provenance.record(self.run_dir, "serial", resume)
         self.checkpoint_path = rundir.checkpoint_path(self.run_dir, "serial")
         self.quiet = quiet
         self.learner = builder.make_training_learner(cfg)
