@@ -20,6 +20,11 @@ RUN_FLAGS = --method $(METHOD) --level $(LEVEL) --env $(ENV) --seed $(SEED) --st
 # UPDATE=compiled: the learner's update through torch.compile (sac.update; default manual)
 UPDATE ?=
 
+# numpy's AVX-512 loops round tan, arctan, arcsin and power otherwise than libm: without them
+# numpy agrees with the compiled simulator bit for bit (common/env/fastsim/compiled.py), and
+# every x86 machine follows the same trajectories; a value set outside make is kept
+export NPY_DISABLE_CPU_FEATURES ?= $(if $(shell grep -m1 -ow avx512f /proc/cpuinfo 2>/dev/null),X86_V4)
+
 GRID ?= smoke
 JOBS ?= 1
 RESULTS ?=

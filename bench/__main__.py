@@ -18,7 +18,9 @@
    and CPU per env step, the learner thread's CPU per update (the update, the replay sample,
    the rest) and what it waited for, and the fraction of the limit reached (bench/costs.py,
    bench/throughput.py); every run with `--update` (default compiled, as the paper-protocol
-   command).
+   command);
+4. `grid` (not in the default set: about 30 minutes): runs per hour of a paper-protocol grid
+   slice swept with JOBS=2, serial against cluster (bench/grid_rate.py).
 
 Writes bench-results/bench.json and bench-results/bench.png. Run nothing else meanwhile: the
 ratios are only meaningful on an otherwise idle machine.
@@ -33,8 +35,8 @@ import platform
 import shutil
 import time
 
-from bench import (actor_path, checkpoint, costs, ensemble, evaluation, neighbour, replay, sim,
-                   throughput, update)
+from bench import (actor_path, checkpoint, costs, ensemble, evaluation, grid_rate, neighbour,
+                   replay, sim, throughput, update)
 from bench.throughput import OUT, Setting
 from common.config import UPDATE_MODES
 from common.run.procstat import usable_cpus
@@ -193,6 +195,12 @@ def bench_throughput(args: argparse.Namespace) -> dict:
     return rows
 
 
+def bench_grid(args: argparse.Namespace) -> dict:
+    r = grid_rate.measure(jobs=2)
+    print(f"  {grid_rate.describe(r)}", flush=True)
+    return r
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -214,7 +222,7 @@ def main() -> None:
     sections = {"sim": bench_sim, "actor": bench_actor, "eval": bench_eval, "update": bench_update,
                 "variants": bench_variants, "ensemble": bench_ensemble, "neighbour": bench_neighbour,
                 "checkpoint": bench_checkpoint,
-                "replay": bench_replay, "throughput": bench_throughput}
+                "replay": bench_replay, "throughput": bench_throughput, "grid": bench_grid}
     chosen = [s.strip() for s in args.only.split(",")]
     unknown = set(chosen) - set(sections)
     if unknown:

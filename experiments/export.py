@@ -83,7 +83,8 @@ def export_run(run_dir: Path, out: Path) -> Path:
     (tmp / EVALS).write_text("".join(json.dumps(e) + "\n" for e in run.evals))
     (tmp / TRACE).write_text(trace_csv(downsample(run.trace)))
     meta = {"made": run.made, "step_records": len(run.trace),
-            "lambda_activity": asdict(run.activity) if run.activity else None}
+            "lambda_activity": asdict(run.activity) if run.activity else None,
+            "collapse": asdict(run.collapse) if run.collapse else None}
     (tmp / META).write_text(json.dumps(meta, indent=2) + "\n")
     dest = out / run.run_id
     shutil.rmtree(dest, ignore_errors=True)

@@ -24,6 +24,9 @@ GUIDED_CLAIMS = tuple(m for m in CLAIMS_METHODS if m not in UNGUIDED)
 PAPER_STEPS = 50_000
 PAPER_ENV = "highway-v0"
 SHARED_WARMUP_MODES = ("fixed", "linear")  # the schedules guidance.shared_warmup changes
+GUIDED_METHODS = tuple(m for m in ALL_METHODS if m != "sac")
+# The warmup that reproduces the paper's collapse, for every guided method alike
+PAPER_WARMUP = (("ensemble.train_start", 800), ("guidance.shared_warmup", True))
 # The warmup factorial: the ensemble trained during the W = 800 warmup (or from its end) x GSAC
 # updates during it (from sac.learning_starts = 256, or from its end)
 WARMUP_CELLS = {"ensemble and GSAC train": (),
@@ -152,6 +155,12 @@ def _grids() -> dict[str, list[RunSpec]]:
         # Which warmup reproduces the paper's lambda_t collapse (bagsac, seed 42, 10K steps)
         "warmup-factorial": cross(("bagsac",), ("severe", "mild"), (42,),
                                   list(WARMUP_CELLS.values()), steps=10_000),
+        # The paper's warmup, which reproduces its lambda_t collapse (docs/results.md): the
+        # ensemble untrained for W steps and every guided method at lambda_max through them;
+        # severe first, then moderate and mild
+        "paper-warmup": [spec for level in ("severe", "moderate", "mild")
+                         for spec in cross(GUIDED_METHODS, (level,), PAPER_SEEDS,
+                                           [PAPER_WARMUP])],
         # Algorithm 1 as written beside the cluster's main table: run with --mode serial
         "synchronous": cross(ALL_METHODS, severe, PAPER_SEEDS)
         + cross(("sac", "fixed", "gsac", "bagsac"), moderate, PAPER_SEEDS),

@@ -34,9 +34,9 @@ from experiments.grids import UNGUIDED
 from experiments.plots import plot_all
 from experiments.runs import Run, scan
 from experiments.tables import (
-    Index, Table, activity_table, collision_table, disagreement_table, driving_cell,
-    intervals_table, main_table, memory_table, multiseed_table, onsets_table, per_level_table,
-    spells_table)
+    Index, Table, activity_table, cohorts_table, collapse_table, collision_table, disagreement_table, driving_cell,
+    intervals_table, main_table, memory_table, multiseed_table, onsets_table, pairwise_table,
+    per_level_table, seeds_needed_table, spells_table)
 
 
 def tables_for(ix: Index) -> list[Table]:
@@ -46,9 +46,13 @@ def tables_for(ix: Index) -> list[Table]:
         lambda: main_table(ix, methods, levels),
         *[lambda lv=lv: multiseed_table(ix, methods, lv) for lv in levels],
         *[lambda lv=lv: intervals_table(ix, methods, lv) for lv in levels],
+        *[lambda lv=lv: pairwise_table(ix, [m for m in methods if m not in UNGUIDED], lv)
+          for lv in levels],
+        *[lambda lv=lv: seeds_needed_table(ix, methods, lv) for lv in levels],
         lambda: collision_table(ix, methods, levels),
         lambda: disagreement_table(ix, levels),
         lambda: activity_table(ix, [m for m in methods if m not in UNGUIDED], levels),
+        lambda: collapse_table(ix, [m for m in methods if m not in UNGUIDED], levels),
         lambda: per_level_table("Driving: mean speed, collision rate, mean |jerk| (last-5 evals)",
                                 ix, methods, levels, driving_cell,
                                 "The paper gives no speed or jerk (its collision rates are "
@@ -65,8 +69,37 @@ def tables_for(ix: Index) -> list[Table]:
     for build in builders:
         table = build()
         table.runs = ix.take_used()
+        table.codes = ix.codes(table.runs)
         tables.append(table)
     return tables
+
+
+def cohort_order(cohort: tuple[str, str]) -> tuple[bool, bool, str]:
+    """The cluster's first runs (the committed tables), then serial ones, then repeats."""
+    mode, repeat = cohort
+    return bool(repeat), mode != "cluster", repeat
+
+
+def cohort_heading(cohort: tuple[str, str]) -> str:
+    mode, repeat = cohort
+    text = "" if mode == "cluster" else ", serial (Algorithm 1, policy lag 0)"
+    return text + (f", repeat {repeat}" if repeat else "")
+
+
+def cohort_suffix(cohort: tuple[str, str]) -> str:
+    mode, repeat = cohort
+    return ("" if mode == "cluster" else "-serial") + (f"-rep{repeat}" if repeat else "")
+
+
+def write_tables(parts: list[str], tables: list[Table], folder: Path) -> None:
+    """Each table's Markdown onto `parts` and its CSV into `folder`, numbered in order."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for stale in folder.glob("*.csv"):  # tables are numbered: none may outlive a renumbering
+        stale.unlink()
+    for i, table in enumerate(tables):
+        parts.append(table.markdown())
+        slug = "".join(c if c.isalnum() else "_" for c in table.title.lower()).strip("_")[:60]
+        table.write_csv(folder / f"{i:02d}_{slug}.csv")
 
 
 def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False,
@@ -88,24 +121,25 @@ def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False,
     for r in runs:
         by_setting[r.setting].append(r)
     for (env_id, steps, every, episodes), setting_runs in sorted(by_setting.items()):
-        name = f"{env_id}, {steps} steps, eval every {every} steps on {episodes} episodes"
-        ix = Index(setting_runs)
-        parts.append(f"## {name}\n")
-        if ix.repeats:
-            parts.append(f"Older repeats of a cell and seed left out: "
-                         f"{', '.join(sorted(ix.repeats))}\n")
-        setting_dir = out / f"{env_id}-{steps}-ev{every}x{episodes}"
-        setting_dir.mkdir(parents=True, exist_ok=True)
-        for stale in setting_dir.glob("*.csv"):  # tables are numbered: none may outlive a renumbering
-            stale.unlink()
-        for i, table in enumerate(tables_for(ix)):
-            parts.append(table.markdown())
-            slug = "".join(c if c.isalnum() else "_" for c in table.title.lower()).strip("_")[:60]
-            table.write_csv(setting_dir / f"{i:02d}_{slug}.csv")
-        if plots:
-            for path, drawn in plot_all(ix, ix.levels, name, episodes, setting_dir):
-                parts.append(f"![{path.stem}]({path.relative_to(out)})\n\n"
-                             f"Runs ({len(drawn)}): {', '.join(drawn)}\n")
+        setting = f"{env_id}, {steps} steps, eval every {every} steps on {episodes} episodes"
+        cohorts = sorted({r.cohort for r in setting_runs}, key=cohort_order)
+        for cohort in cohorts:
+            name = setting + cohort_heading(cohort)
+            ix = Index([r for r in setting_runs if r.cohort == cohort])
+            parts.append(f"## {name}\n")
+            if ix.repeats:
+                parts.append(f"Older runs of a cell and seed left out: "
+                             f"{', '.join(sorted(ix.repeats))}\n")
+            setting_dir = out / f"{env_id}-{steps}-ev{every}x{episodes}{cohort_suffix(cohort)}"
+            write_tables(parts, tables_for(ix), setting_dir)
+            if plots:
+                for path, drawn in plot_all(ix, ix.levels, name, episodes, setting_dir):
+                    parts.append(f"![{path.stem}]({path.relative_to(out)})\n\n"
+                                 f"Runs ({len(drawn)}): {', '.join(drawn)}\n")
+        if len(cohorts) > 1:
+            parts.append(f"## {setting}: each cell under each protocol\n")
+            write_tables(parts, [cohorts_table(setting_runs)],
+                         out / f"{env_id}-{steps}-ev{every}x{episodes}-protocols")
     text = "\n".join(parts)
     (out / "report.md").write_text(text)
     return text

@@ -22,9 +22,9 @@ import numpy as np
 from common.config import RunConfig, config_differences, from_saved, lookup, preset
 from common.run import provenance
 from common.telemetry.metrics import read_metrics
+from experiments.collapse import ACTIVE_MARGIN, Collapse, collapse
 
 LAST_N = 5
-ACTIVE_MARGIN = 0.01  # lambda_t counts as active above lambda_min + this
 # lambda_rows_mean: per-row guidance's mean lambda_i of a minibatch (absent from older traces)
 TRACE_COLUMNS = ("env_step", "lambda", "u", "u_lo", "u_hi", "lambda_rows_mean")
 META, EVALS, TRACE = "meta.json", "evals.jsonl", "trace.csv"
@@ -77,6 +77,7 @@ class Run:
     ignored: tuple[str, ...] = ()  # config fields of an older version, no longer known: ignored
     onsets: dict[str, Any] = field(default_factory=dict)  # onsets.json (blind spells), {} if none
     provenance: dict[str, Any] = field(default_factory=dict)  # provenance.json, {} if none (older)
+    collapse: Collapse | None = None  # lambda_t's collapse after the warmup (calibrated schedules)
 
     @property
     def method(self) -> str:
@@ -107,6 +108,17 @@ class Run:
     def repeat(self) -> str:
         """The repeat tag of a run made again beside an existing cell ("" for the first)."""
         return self.cfg.repeat
+
+    @property
+    def cohort(self) -> tuple[str, str]:
+        """(mode, repeat): runs of one cell are compared within a cohort, set beside each other
+        across cohorts."""
+        return self.mode, self.repeat
+
+    @property
+    def policy_lag(self) -> float:
+        """Mean updates between the acting policy and the learner's: 0 in a serial run."""
+        return float(self.summary.get("policy_lag") or 0.0)
 
     @property
     def finished(self) -> bool:
@@ -179,8 +191,10 @@ def _load_full(run_dir: Path, cfg: RunConfig) -> Run:
     trace = np.asarray(rows, dtype=float).reshape(-1, len(TRACE_COLUMNS))
     activity = lambda_activity(trace[:, 1], cfg.guidance.lambda_min, cfg.train.total_steps,
                                serial=(run_dir / "serial.rrd").exists())
-    return Run(run_dir.name, cfg, evals, trace, activity,
-               (run_dir / "config.json").stat().st_mtime, _read_json(run_dir / "summary.json"))
+    run = Run(run_dir.name, cfg, evals, trace, activity,
+              (run_dir / "config.json").stat().st_mtime, _read_json(run_dir / "summary.json"))
+    run.collapse = collapse(run.column("lambda"), cfg.guidance)
+    return run
 
 
 def read_trace(path: Path) -> np.ndarray:
@@ -201,8 +215,11 @@ def _load_compact(run_dir: Path, cfg: RunConfig, meta: dict[str, Any]) -> Run:
     evals = [json.loads(line) for line in (run_dir / EVALS).read_text().splitlines() if line]
     trace = read_trace(run_dir / TRACE)
     activity = LambdaActivity(**meta["lambda_activity"]) if meta.get("lambda_activity") else None
-    return Run(run_dir.name, cfg, evals, trace, activity, meta["made"],
-               _read_json(run_dir / "summary.json"))
+    run = Run(run_dir.name, cfg, evals, trace, activity, meta["made"],
+              _read_json(run_dir / "summary.json"))
+    stored = meta.get("collapse")  # absent from older exports: from the sampled rows instead
+    run.collapse = Collapse(**stored) if stored else collapse(run.column("lambda"), cfg.guidance)
+    return run
 
 
 class UnreadableRun(Exception):

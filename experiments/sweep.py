@@ -1,5 +1,5 @@
 """`python -m experiments.sweep GRID [--jobs N] [--mode serial|cluster] [--update U]
-[--shard K/N] [--repeat TAG]`: run a named grid, or one shard of it.
+[--shard K/N] [--match GLOB] [--repeat TAG]`: run a named grid, or one shard or slice of it.
 
 A serial run's id ends `-serial` and a repeat's `-rep<TAG>`, so the same cell made serially,
 on the cluster, or again under a tag are runs of their own, reported side by side.
@@ -28,6 +28,7 @@ import socket
 import subprocess
 import sys
 import time
+from fnmatch import fnmatchcase
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -245,6 +246,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="compact results whose runs count as done (default results/)")
     parser.add_argument("--shard", metavar="K/N",
                         help="run every N-th run of the grid from the K-th (K = 0..N-1)")
+    parser.add_argument("--match", metavar="GLOB", action="append", default=[],
+                        help="only the runs whose id matches GLOB, e.g. 'bagsac-severe-*' "
+                             "(repeatable: any of them)")
     parser.add_argument("--repeat", metavar="TAG", default="",
                         help="make every run again beside its first, under run ids ending -repTAG")
     args = parser.parse_args(argv)
@@ -255,6 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
     specs = [replace(s, mode=args.mode, repeat=args.repeat) for s in grid(args.grid, args.update)]
+    if args.match:
+        specs = [s for s in specs if any(fnmatchcase(s.run_id, glob) for glob in args.match)]
     if args.shard:
         try:
             specs = shard(specs, args.shard)

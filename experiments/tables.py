@@ -4,7 +4,7 @@ driving, blind-spell, onset and memory tables."""
 
 from __future__ import annotations
 
-from collections import defaultdict
+from collections import Counter, defaultdict
 import csv
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,12 +14,15 @@ import numpy as np
 
 from experiments import paper
 from experiments.grids import ALL_METHODS, CLAIMS_METHODS, PAPER_LEVELS, PAPER_SEEDS
-from experiments.runs import LAST_N, LambdaActivity, Run
-from experiments.stats import cell_stats, ranking_note
+from experiments.collapse import SETTLED_SHARE, WINDOW
+from experiments.runs import ACTIVE_MARGIN, LAST_N, LambdaActivity, Run
+from experiments.stats import (
+    BOOTSTRAP_FROM, FAMILY_ALPHA, cell_stats, interval_text, pairwise, ranking_note, seeds_for_gap)
 
 NA = "n/a"
-
-
+INTERVAL_NOTE = (f"Interval: the seeds' range below {BOOTSTRAP_FROM} seeds, the 95% percentile "
+                 f"bootstrap of the mean over seeds (10,000 resamples) from {BOOTSTRAP_FROM} on; "
+                 "n is the seeds.")
 
 
 @dataclass(frozen=True)
@@ -40,15 +43,22 @@ class Table:
     rows: list[list[str]]
     note: str = ""
     runs: list[str] = field(default_factory=list)  # ids of the runs the cells came from
+    codes: dict[str, int] = field(default_factory=dict)  # code label -> runs it made
 
     def markdown(self) -> str:
         lines = [f"### {self.title}", ""]
+        if len(self.codes) > 1:
+            lines += [f"**Mixes {len(self.codes)} code versions** (below): compare its rows "
+                      "with care.", ""]
         if self.note:
             lines += [self.note, ""]
         lines.append("| " + " | ".join(self.header) + " |")
         lines.append("|" + "---|" * len(self.header))
         lines += ["| " + " | ".join(row) + " |" for row in self.rows]
         lines += ["", f"Runs ({len(self.runs)}): {', '.join(self.runs) if self.runs else 'none'}"]
+        if self.codes:
+            lines.append("Code: " + ", ".join(f"{code} ({n} run{'s' if n > 1 else ''})"
+                                              for code, n in sorted(self.codes.items())))
         return "\n".join(lines) + "\n"
 
     def write_csv(self, path: Path) -> None:
@@ -91,6 +101,7 @@ class Index:
         self.groups: dict[tuple, list[Run]] = defaultdict(list)
         self.repeats: list[str] = []  # run ids left out: an older run of the same cell and seed
         self.used: set[str] = set()
+        self.code = {r.run_id: r.code for r in runs}
         newest: dict[tuple, Run] = {}
         for r in sorted(runs, key=lambda r: r.made):
             key = (r.method, r.level, r.variant, r.seed)
@@ -131,6 +142,10 @@ class Index:
     def take_used(self) -> list[str]:
         used, self.used = sorted(self.used), set()
         return used
+
+    def codes(self, run_ids: list[str]) -> dict[str, int]:
+        """How many of the runs each code version made."""
+        return dict(Counter(self.code[r] for r in run_ids))
 
 
 def seed_order(seed: int) -> tuple[int, int]:
@@ -186,18 +201,19 @@ def main_table(ix: Index, methods, levels) -> Table:
 
 
 def stats_table(title: str, label: str, groups: dict[str, list[Run]], by_mean: bool = True) -> Table:
-    """Each group's per-seed scores: the paper's mean, CV and worst seed, with a 95% bootstrap
-    interval of the mean and the IQM (experiments.stats); overlapping intervals are not ranked.
+    """Each group's per-seed scores: the paper's mean, CV and worst seed, with an interval of
+    the mean labelled by its kind and n, and the IQM (experiments.stats); overlapping intervals
+    are not ranked.
     Rows run from the highest mean down (`by_mean`) or in the groups' order."""
     cells = {name: c for name, runs in groups.items()
              if (c := cell_stats([r.score for r in runs])) is not None}
     order = sorted(cells.items(), key=lambda kv: -kv[1].mean) if by_mean else cells.items()
     rows = [[name, str(c.n), fmt(c.mean), fmt(percent(c.cv), 1, "%"), fmt(c.worst),
-             NA if c.low is None else f"[{c.low:.1f}, {c.high:.1f}]", fmt(c.iqm)]
+             interval_text(c), fmt(c.iqm)]
             for name, c in order]
-    return Table(title, [label, "seeds", "mean", "CV", "worst seed", "95% CI of the mean", "IQM"],
-                 rows, "CI: percentile bootstrap over seeds (10,000 resamples); IQM: the mean of "
-                 "the middle half of seeds. " + ranking_note(cells))
+    return Table(title, [label, "seeds", "mean", "CV", "worst seed", "interval of the mean", "IQM"],
+                 rows, INTERVAL_NOTE + " IQM: the mean of the middle half of seeds. "
+                 + ranking_note(cells))
 
 
 def intervals_table(ix: Index, methods, level: str) -> Table:
@@ -292,15 +308,14 @@ def memory_table(ix: Index, levels) -> Table:
             if c is None:
                 continue
             rows.append([label, lv, *[fmt(runs[s].score) if s in runs else NA for s in PAPER_SEEDS],
-                         fmt(c.mean), NA if c.low is None else f"[{c.low:.1f}, {c.high:.1f}]",
+                         fmt(c.mean), interval_text(c),
                          fmt(percent(mean_last(list(runs.values()), "collision_rate")), 1, "%"),
                          fmt(mean_last(list(runs.values()), "mean_speed"), 1)])
     return Table("Memory without a teacher: o_t, a K=3 window, a GRU (last-5 eval average)",
-                 ["memory", "level", *[f"s{s}" for s in PAPER_SEEDS], "mean", "95% interval",
+                 ["memory", "level", *[f"s{s}" for s in PAPER_SEEDS], "mean", "interval",
                   "collisions", "speed (m/s)"], rows,
-                 "95% interval: percentile bootstrap of the mean over seeds; overlapping intervals "
-                 "are not a ranking. Collisions and speed: over the last-5 evaluations, mean over "
-                 "seeds.")
+                 INTERVAL_NOTE + " Overlapping intervals are not a ranking. Collisions and "
+                 "speed: over the last-5 evaluations, mean over seeds.")
 
 
 def spells_table(ix: Index, methods) -> Table:
@@ -434,3 +449,101 @@ def driving_cell(runs: list[Run]) -> str:
     return (f"{fmt(mean_last(runs, 'mean_speed'))} m/s, "
             f"{fmt(percent(mean_last(runs, 'collision_rate')))}%, "
             f"{fmt(mean_last(runs, 'mean_abs_jerk'), 2)} m/s³")
+
+
+def protocol_text(cohort: tuple[str, str]) -> str:
+    mode, repeat = cohort
+    return mode + (f", repeat {repeat}" if repeat else "")
+
+
+def cohorts_table(runs: list[Run]) -> Table:
+    """Every cell (method, level, variant) with runs under more than one protocol (serial or
+    cluster, a repeat tag), one row per protocol: its seeds, their mean and interval, the mean
+    policy lag (0 serial) and the code versions."""
+    cells: dict[tuple, dict[tuple, dict[int, Run]]] = defaultdict(lambda: defaultdict(dict))
+    for r in sorted(runs, key=lambda r: r.made):  # the newest of a seed within a protocol
+        cells[(r.method, r.level, r.variant)][r.cohort][r.seed] = r
+    rows, used = [], []
+    for (method, level, variant), by_cohort in sorted(cells.items(), key=lambda kv: (
+            kv[0][1], kv[0][0], repr(kv[0][2]))):
+        if len(by_cohort) < 2:
+            continue
+        for cohort in sorted(by_cohort, key=lambda c: (bool(c[1]), c[0] != "cluster", c[1])):
+            seeded = sorted(by_cohort[cohort].values(), key=lambda r: seed_order(r.seed))
+            c = cell_stats([r.score for r in seeded])
+            if c is None:
+                continue
+            used += [r.run_id for r in seeded]
+            rows.append([method, level, variant_text(variant), protocol_text(cohort),
+                         " ".join(f"s{r.seed}" for r in seeded), fmt(c.mean), interval_text(c),
+                         fmt(float(np.mean([r.policy_lag for r in seeded]))),
+                         ", ".join(sorted({r.code for r in seeded}))])
+    table = Table("Each cell under each protocol (last-5 eval average over seeds)",
+                  ["method", "level", "variant", "protocol", "seeds", "mean", "interval",
+                   "policy lag (updates)", "code"], rows,
+                  "A cell with runs of more than one protocol: serial (Algorithm 1, lag 0) or "
+                  "the cluster, and repeats under a tag. Policy lag: the summaries' mean updates "
+                  "between the acting policy and the learner's, averaged over seeds.")
+    table.runs = sorted(used)
+    return table
+
+
+def pairwise_table(ix: Index, methods, level: str) -> Table:
+    """Every pair of guided methods at `level` with two seeds or more each: the probability of
+    improvement P(a > b) with its interval, and the Mann-Whitney test, Holm-corrected over the
+    level's pairs (experiments.stats.pairwise)."""
+    scores = {m: [r.score for r in ix.get(m, level) if r.score is not None] for m in methods}
+    pairs = pairwise(scores)
+    rows = [[p.a, p.b, f"{p.n_a}, {p.n_b}", f"{p.p_improve:.2f}", f"[{p.low:.2f}, {p.high:.2f}]",
+             f"{p.p_value:.3g}", f"{p.p_holm:.3g}", "yes" if p.different else "no"] for p in pairs]
+    return Table(f"Probability of improvement, guided pairs ({level})",
+                 ["a", "b", "seeds (a, b)", "P(a > b)", "95% bootstrap interval", "p", "p (Holm)",
+                  f"different at FWER {FAMILY_ALPHA}"], rows,
+                 f"P(a > b): the share of seed pairs where a scores above b (Agarwal et al. 2021), "
+                 f"its interval a stratified bootstrap over each method's seeds; p: two-sided exact "
+                 f"Mann-Whitney U test; Holm's correction over the {len(pairs)} pairs compared at "
+                 f"this level holds the family-wise error rate at {FAMILY_ALPHA}."
+                 + (" With 3 seeds each no p falls below 0.1, so no pair can be called different."
+                    if pairs and max(max(p.n_a, p.n_b) for p in pairs) <= 3 else ""))
+
+
+def seeds_needed_table(ix: Index, methods, level: str, gap: float = 10.0) -> Table:
+    """How many seeds a method needs for a `gap`-point difference to be found (80% power, a
+    two-sided test at FAMILY_ALPHA), from each method's own seed spread and from the pooled one."""
+    spreads = {m: np.std([r.score for r in runs], ddof=1) for m in methods
+               if len(runs := [r for r in ix.get(m, level) if r.score is not None]) >= 3}
+    rows = [[m, f"{sd:.1f}", str(seeds_for_gap(sd, gap))] for m, sd in spreads.items()]
+    if spreads:
+        pooled = float(np.sqrt(np.mean([sd ** 2 for sd in spreads.values()])))
+        rows.append(["pooled", f"{pooled:.1f}", str(seeds_for_gap(pooled, gap))])
+    return Table(f"Seeds per method to separate a {gap:g}-point gap ({level})",
+                 ["method", "seed std (sample)", "seeds per method"], rows,
+                 f"n = 2 (z_0.975 + z_0.8)^2 std^2 / {gap:g}^2: a two-sided two-sample test at "
+                 f"{FAMILY_ALPHA} finds a true {gap:g}-point difference with probability 0.8 "
+                 "(normal approximation; Holm's correction over many pairs asks for more). "
+                 "Pooled: the root mean of the methods' variances.")
+
+
+def collapse_table(ix: Index, methods, levels) -> Table:
+    """Per run of a calibrated schedule: lambda_t's activity and how soon after the warmup it
+    falls to lambda_min (experiments.collapse), beside the paper's ~3K steps."""
+    rows = []
+    for m in methods:
+        for lv in levels:
+            for variant in ix.variants(m, lv):
+                for r in ix.get(m, lv, variant):
+                    c = r.collapse
+                    if c is None:
+                        continue
+                    rows.append([m, lv, variant_text(variant), f"s{r.seed}",
+                                 f"{100 * c.active_share:.1f}%", f"{100 * c.active_after:.1f}%",
+                                 NA if c.first_at_min is None else str(c.first_at_min),
+                                 NA if c.settled is None else str(c.settled)])
+    return Table("lambda_t after the warmup: activity and collapse, per run",
+                 ["method", "level", "variant", "seed", "active, whole run", "active after W",
+                  "steps to lambda_min", "steps to settled"], rows,
+                 f"Active: lambda_t > lambda_min + {ACTIVE_MARGIN}. Steps counted from the "
+                 f"warmup's end: to the first lambda_t at lambda_min, and to the first "
+                 f"{WINDOW:,}-step window active under {100 * SETTLED_SHARE:.0f}% (it stays down). "
+                 "Paper (Sec. 4.4): active on ~3% of steps at mild and moderate, 5.6% at severe "
+                 "(seed 42), lambda_min within ~3K steps at every level.")

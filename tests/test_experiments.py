@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -142,7 +143,7 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
                   overrides=(("pomdp.history_length", 3),))
     text = report(tmp_path, tmp_path / "o")
     memory = text.split("### Memory without a teacher")[1].split("###")[0]
-    assert "| sac, K=3 window | severe | 40.0 | 60.0 | n/a | 50.0 | [40.0, 60.0] | 30.0% | 25.0 |" in memory
+    assert "| sac, K=3 window | severe | 40.0 | 60.0 | n/a | 50.0 | [40.0, 60.0] range, n=2 | 30.0% | 25.0 |" in memory
     assert "| gru-sac, GRU state | severe | 70.0 | n/a | n/a | 70.0 | n/a | 0.0% | 25.0 |" in memory
     assert "sac, o_t only" not in memory  # its one run is seed 3's, not one of the grid's
     severe = text.split("### Intervals: the claims grid (severe, seeds 42, 123, 7)")[1].split("###")[0]
@@ -159,7 +160,7 @@ def test_blind_spells_get_their_table_and_the_onsets_their_plot(tmp_path):
     blackout_seeds = text.split("### Multi-seed, blackout")[1].split("###")[0]
     assert "| bagsac | ours | 50.0 | 50.0 | 50.0 |" in blackout_seeds and "| sac |" not in blackout_seeds
     assert "![onsets]" in text and "Runs (2): bagsac-blackout-s123, bagsac-blackout-s42" in text
-    assert (tmp_path / "o" / "highway-v0-15000-ev1500x5" / "onsets.png").stat().st_size > 0
+    assert (tmp_path / "o" / "highway-v0-15000-ev1500x5-serial" / "onsets.png").stat().st_size > 0
 
 
 def test_ensemble_ablation_rows_with_params_and_relative_time(tmp_path):
@@ -187,8 +188,8 @@ def test_ablation_rows_stand_on_the_ablation_seeds_with_intervals(tmp_path):
     text = report(tmp_path, tmp_path / "o", plots=False)
     assert "| 800 (default) | ours | 100.0 | 16.3 | 3 | 120.0 | 901 (90.0%) | 0.110 |" in text
     assert "| 2000 | ours | 60.0 | 10.0 | 2 | 70.0 | n/a | n/a |" in text
-    assert "| 800 (default) | 3 | 100.0 | 16.3% | 80.0 | [80.0, 120.0] | 100.0 |" in text
-    assert "| 2000 | 2 | 60.0 | 16.7% | 50.0 | [50.0, 70.0] | 60.0 |" in text
+    assert "| 800 (default) | 3 | 100.0 | 16.3% | 80.0 | [80.0, 120.0] range, n=3 | 100.0 |" in text
+    assert "| 2000 | 2 | 60.0 | 16.7% | 50.0 | [50.0, 70.0] range, n=2 | 60.0 |" in text
     assert "Intervals separate: 800 (default) > 2000." in text
     assert "| bagsac | 4 | 200.0 |" in text  # the severe table keeps every seed
 
@@ -249,7 +250,7 @@ def test_stopping_a_sweep_kills_a_run_that_outlives_sigterm():
 @pytest.mark.slow
 def test_smoke_grid_interrupted_resumed_and_reported(tmp_path):
     runs = tmp_path / "runs"
-    specs = grid("smoke")
+    specs = [replace(s, mode="serial") for s in grid("smoke")]  # the sweep's default mode
     first = runs / specs[0].run_id / "summary.json"
     argv = [sys.executable, "-m", "experiments.sweep", "smoke", "--runs-dir", str(runs),
             "--refresh", "2"]
@@ -297,7 +298,7 @@ def test_smoke_grid_interrupted_resumed_and_reported(tmp_path):
 @pytest.mark.slow
 def test_sigterm_stops_the_sweep_and_its_run(tmp_path):
     runs = tmp_path / "runs"
-    log = runs / grid("smoke")[0].run_id / "sweep.log"
+    log = runs / replace(grid("smoke")[0], mode="serial").run_id / "sweep.log"
     proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", "smoke", "--runs-dir",
                              str(runs)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 120

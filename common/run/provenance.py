@@ -65,9 +65,11 @@ def _cpu_model() -> str:
 
 
 def machine() -> dict[str, Any]:
-    """The CPU model, the CPUs this process may use, the OS and the architecture."""
+    """The CPU model, the CPUs this process may use, the OS, the architecture and numpy's
+    disabled SIMD features (NPY_DISABLE_CPU_FEATURES, which the Makefile sets on AVX-512)."""
     return {"cpu": _cpu_model(), "cpus": len(os.sched_getaffinity(0)),
-            "system": platform.system(), "arch": platform.machine()}
+            "system": platform.system(), "arch": platform.machine(),
+            "numpy_disabled_features": os.environ.get("NPY_DISABLE_CPU_FEATURES", "")}
 
 
 def current(mode: str) -> dict[str, Any]:
