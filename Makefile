@@ -29,7 +29,7 @@ GRID ?= smoke
 JOBS ?= 1
 RESULTS ?=
 
-.PHONY: install test test-fast mutants up down status view train experiment report export bench bench-peer certs clean
+.PHONY: install test test-fast mutants up down status view train experiment report export eval bench bench-peer bench-highway-1.8.2 certs clean
 
 # Idempotent and silent once installed; reinstalls when pyproject.toml changes, and rebuilds
 # the compiled simulator when its source changes (where it cannot be built, one line says why).
@@ -40,9 +40,10 @@ install: $(STAMP) $(CORE_STAMP)
 $(CORE_STAMP): common/env/fastsim/core.cpp $(STAMP)
 	@$(PY) -m common.env.fastsim.build --stamp $(CORE_STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	@$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]' > $(VENV)/pip.log 2>&1 \
+	@$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]' -c constraints.txt \
+		> $(VENV)/pip.log 2>&1 \
 		|| { cat $(VENV)/pip.log; echo "make install: pip failed (log: $(VENV)/pip.log)"; exit 1; }
 	@$(PY) -c "import torch, zenoh, highway_env, rerun, msgpack"
 	@touch $(STAMP)
@@ -101,6 +102,14 @@ export: install
 	@test -n "$(RUN)" || { echo "no run: make export RUN=<run id>"; exit 1; }
 	$(PY) -m experiments.export $(addprefix runs/,$(RUN)) --out $(or $(RESULTS),results)
 
+# Score a trained policy (a run's or an export's policy.pt): RUN=runs/<id> or results/<id>,
+# optionally LEVEL=severe EPISODES=20 SEED=0 ARGS="--set pomdp.occlusion_mode=markov".
+EPISODES ?= 20
+eval: install
+	@test -n "$(RUN)" || { echo "no run: make eval RUN=<run or results dir>"; exit 1; }
+	$(PY) -m experiments.evaluate $(RUN) --episodes $(EPISODES) $(if $(LEVEL),--level $(LEVEL)) \
+		$(if $(SEED),--seed $(SEED)) $(ARGS)
+
 # Simulation, update and training throughput (serial vs cluster), side by side in one run;
 # writes bench-results/bench.json and bench.png, e.g. `make bench ARGS="--only sim"`.
 bench: install
@@ -112,6 +121,14 @@ bench-peer:
 	@test -x .venv-peer/bin/python || $(PYTHON) -m venv .venv-peer
 	@.venv-peer/bin/python -m pip install --quiet --disable-pip-version-check \
 		-r bench/peer-requirements.txt && echo "EnvPool installed into .venv-peer"
+
+# The paper's highway-env, 1.8.2, stock, in an environment of its own (.venv-highway182) against
+# the accelerated simulator (highway-env 1.12.1) on the same seeds and actions.
+bench-highway-1.8.2: install
+	@test -x .venv-highway182/bin/python || $(PYTHON) -m venv .venv-highway182
+	@.venv-highway182/bin/python -m pip install --quiet --disable-pip-version-check \
+		-r bench/highway182-requirements.txt
+	$(PY) -m bench.highway_versions $(ARGS)
 
 # Across machines: a CA, the router's and each service's certificate and credentials file, and
 # the router config (mutual TLS, access control) under certs/ (git-ignored, keys mode 600),

@@ -5,7 +5,8 @@ small enough to commit, from which `experiments.report --results` gives the same
 - `config.json`, `summary.json`, `provenance.json` (the code commit, library versions, machine
   and mode that made it, common.run.provenance; absent from runs made before it existed) and,
   with blind spells and an ensemble, `onsets.json` (lambda_t and log10 u_t around blind-spell
-  onsets, common.run.onsets): the run's own files, unchanged;
+  onsets, common.run.onsets) and `policy.pt` (the trained actors and D, common.run.policy_file;
+  absent from runs made before it existed): the run's own files, unchanged;
 - `evals.jsonl`: every eval record of its metrics.jsonl, by env step;
 - `trace.csv`: header `env_step,lambda,u,u_lo,u_hi`, at most 2,000 step records evenly spaced
   over the run (first and last kept), values to 4 significant digits. An empty cell repeats
@@ -16,7 +17,9 @@ small enough to commit, from which `experiments.report --results` gives the same
   `step_records` (how many step records the trace was sampled from) and `lambda_activity`
   (count, share, active_records, records, scaled; null without step records): the steps
   with lambda_t > lambda_min + 0.01, from every step record before downsampling; exact for
-  serial runs, scaled to the run length for cluster runs (experiments.runs.lambda_activity).
+  serial runs, scaled to the run length for cluster runs (experiments.runs.lambda_activity);
+  and `collapse` (experiments.collapse, from every step record; null without a calibrated
+  schedule).
 
 Episode records are not exported (over a thousand in a 50K-step run; the report reads none).
 A run without summary.json (unfinished) or whose summary says `"status": "failed"` is refused
@@ -34,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.run import provenance
+from common.run import policy_file, provenance
 from experiments.runs import EVALS, META, ONSETS, TRACE, TRACE_COLUMNS, UnreadableRun, load_run
 
 MAX_POINTS = 2000
@@ -77,7 +80,7 @@ def export_run(run_dir: Path, out: Path) -> Path:
     tmp = out / f".{run.run_id}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for name in ("config.json", "summary.json", ONSETS, provenance.FILENAME):
+    for name in ("config.json", "summary.json", ONSETS, provenance.FILENAME, policy_file.FILENAME):
         if (run_dir / name).exists():
             shutil.copyfile(run_dir / name, tmp / name)
     (tmp / EVALS).write_text("".join(json.dumps(e) + "\n" for e in run.evals))

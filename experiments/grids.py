@@ -14,6 +14,7 @@ from common.config import RunConfig, env_short, preset, set_field
 
 PAPER_SEEDS = (42, 123, 7)
 MORE_SEEDS = (3, 11)  # the severe table at 5 seeds: the paper's three and two more
+HEADLINE_SEEDS = PAPER_SEEDS + MORE_SEEDS + (1, 2, 5, 8, 13)  # ten: enough to decide (report)
 PAPER_LEVELS = ("mild", "moderate", "severe")
 PAPER_METHODS = ("sac", "fixed", "gsac", "bagsac", "linear")
 ALL_METHODS = PAPER_METHODS + ("threshold", "bagsac-state")
@@ -24,7 +25,6 @@ GUIDED_CLAIMS = tuple(m for m in CLAIMS_METHODS if m not in UNGUIDED)
 PAPER_STEPS = 50_000
 PAPER_ENV = "highway-v0"
 SHARED_WARMUP_MODES = ("fixed", "linear")  # the schedules guidance.shared_warmup changes
-GUIDED_METHODS = tuple(m for m in ALL_METHODS if m != "sac")
 # The warmup that reproduces the paper's collapse, for every guided method alike
 PAPER_WARMUP = (("ensemble.train_start", 800), ("guidance.shared_warmup", True))
 # The warmup factorial: the ensemble trained during the W = 800 warmup (or from its end) x GSAC
@@ -156,11 +156,15 @@ def _grids() -> dict[str, list[RunSpec]]:
         "warmup-factorial": cross(("bagsac",), ("severe", "mild"), (42,),
                                   list(WARMUP_CELLS.values()), steps=10_000),
         # The paper's warmup, which reproduces its lambda_t collapse (docs/results.md): the
-        # ensemble untrained for W steps and every guided method at lambda_max through them;
-        # severe first, then moderate and mild
+        # ensemble untrained for W steps and every guided method at lambda_max through them
+        # (sac, with no teacher, as it is); severe first, then moderate and mild
         "paper-warmup": [spec for level in ("severe", "moderate", "mild")
-                         for spec in cross(GUIDED_METHODS, (level,), PAPER_SEEDS,
-                                           [PAPER_WARMUP])],
+                         for spec in cross(ALL_METHODS, (level,), PAPER_SEEDS, [PAPER_WARMUP])],
+        # The headline cells at ten seeds under the paper's warmup, run with --mode serial:
+        # seed by seed, so a sweep stopped early leaves every cell at the same seeds
+        "headline": [spec for seed in HEADLINE_SEEDS for level, methods in (
+            ("severe", ALL_METHODS), ("moderate", ("sac", "fixed", "gsac", "bagsac")))
+            for spec in cross(methods, (level,), (seed,), [PAPER_WARMUP])],
         # Algorithm 1 as written beside the cluster's main table: run with --mode serial
         "synchronous": cross(ALL_METHODS, severe, PAPER_SEEDS)
         + cross(("sac", "fixed", "gsac", "bagsac"), moderate, PAPER_SEEDS),

@@ -1,6 +1,6 @@
 """The report's figures (experiments.report): learning curves, λ_t and u_t over training, λ_t
-and u_t around the onsets of blind spells, and eval collision rates; PNGs, panels without
-data left out."""
+and u_t around the onsets of blind spells, eval collision rates and each level's final scores
+(a forest plot); PNGs, panels without data left out, one colour per method in every figure."""
 
 from __future__ import annotations
 
@@ -10,10 +10,22 @@ from typing import Callable
 import numpy as np
 
 from experiments.runs import LAST_N, Run
+from experiments.stats import cell_stats
 from experiments.tables import Index, seeds_text
 
+# method, label, x, y, band
+Series = list[tuple[str, str, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]]
+# one colour per method preset, the same in every figure (matplotlib's tab10 and tab20)
+METHOD_COLOURS = {"sac": "#7f7f7f", "gru-sac": "#bcbd22", "fixed": "#1f77b4", "gsac": "#ff7f0e",
+                  "linear": "#9467bd", "threshold": "#8c564b", "bagsac": "#2ca02c",
+                  "bagsac-state": "#d62728", "bagsac-row": "#17becf"}
+OTHER_COLOUR = "#000000"  # a method outside the presets
+LEVEL_COLOURS = {"mild": "#c6dbef", "moderate": "#6baed6", "severe": "#08519c",
+                 "blackout": "#fd8d3c", "markov": "#a1d99b"}
 
-Series = list[tuple[str, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]]  # label, x, y, band
+
+def colour(method: str) -> str:
+    return METHOD_COLOURS.get(method, OTHER_COLOUR)
 
 
 def learning_curves(ix: Index, level: str) -> Series:
@@ -26,8 +38,8 @@ def learning_curves(ix: Index, level: str) -> Series:
         by_step = [{e["env_step"]: e["mean_return"] for e in r.evals} for r in runs]
         table = np.array([[row.get(s, np.nan) for s in steps] for row in by_step], dtype=float)
         mean, std = np.nanmean(table, axis=0), np.nanstd(table, axis=0)
-        series.append((f"{m} ({seeds_text(len(runs))})", np.asarray(steps, dtype=float), mean,
-                       (mean - std, mean + std)))
+        series.append((m, f"{m} ({seeds_text(len(runs))})", np.asarray(steps, dtype=float),
+                       mean, (mean - std, mean + std)))
     return series
 
 
@@ -57,7 +69,7 @@ def trace_series(ix: Index, level: str, methods, column: str) -> Series:
         stats = binned(runs, column, runs[0].cfg.train.total_steps) if runs else None
         if stats is not None:
             x, median, p10, p90 = stats
-            series.append((f"{m} ({seeds_text(len(runs))})", x, median, (p10, p90)))
+            series.append((m, f"{m} ({seeds_text(len(runs))})", x, median, (p10, p90)))
     return series
 
 
@@ -81,14 +93,54 @@ def collision_bars(ix: Index, levels, title: str, episodes: int):
     width = 0.8 / len(per_level)
     for k, (lv, cells) in enumerate(per_level.items()):
         xs = [methods.index(m) + (k - (len(per_level) - 1) / 2) * width for m in cells]
-        bars = ax.bar(xs, [np.mean(v) for v in cells.values()], width, label=lv, alpha=0.7)
+        bars = ax.bar(xs, [np.mean(v) for v in cells.values()], width, label=lv,
+                      color=LEVEL_COLOURS.get(lv), edgecolor=[colour(m) for m in cells], lw=1.5)
         for x, v in zip(xs, cells.values()):
             ax.plot([x] * len(v), v, "o", ms=3, color=bars.patches[0].get_facecolor(), mec="black", mew=0.4)
     ax.set_xticks(range(len(methods)), methods, rotation=20)
+    for label in ax.get_xticklabels():
+        label.set_color(colour(label.get_text()))
     ax.set_xlabel("method")
     ax.set_ylabel(f"collision rate (% of {episodes} episodes, last {LAST_N} evals)")
-    ax.legend(title="POMDP level", fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15),
-              ncol=len(per_level), frameon=False)
+    # outside the axes and below their x-label: the figure's layout keeps room for it
+    fig.legend(title="POMDP level", fontsize=8, loc="outside lower center", ncol=len(per_level),
+               frameon=False)
+    return fig
+
+
+def forest_figure(ix: Index, levels, title: str):
+    """Each level's final scores: per method the mean of its seeds' last-5 eval average, its
+    interval (the seeds' range below 5 seeds, a 95% bootstrap from 5) and the seeds behind it;
+    one panel per level with runs (None when none has)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = {lv: {m: cell_stats([r.score for r in ix.get(m, lv)]) for m in ix.methods}
+             for lv in levels}
+    cells = {lv: {m: c for m, c in row.items() if c is not None} for lv, row in cells.items()}
+    cells = {lv: row for lv, row in cells.items() if row}
+    if not cells:
+        return None
+    height = 1.2 + 0.4 * max(len(row) for row in cells.values())
+    fig, axes = plt.subplots(1, len(cells), figsize=(max(4.5 * len(cells), 6), height),
+                             squeeze=False, layout="constrained")
+    fig.suptitle(title)
+    for ax, (lv, row) in zip(axes[0], cells.items()):
+        for y, (m, c) in enumerate(reversed(row.items())):
+            if c.low is not None:
+                ax.plot([c.low, c.high], [y, y], color=colour(m), lw=2)
+            ax.plot(c.mean, y, "o", color=colour(m), mec="black", mew=0.5)
+            kind = f", {c.interval_kind}" if c.interval_kind else ""
+            ax.annotate(f"n={c.n}{kind}", (c.high if c.high is not None else c.mean, y),
+                        xytext=(4, 0), textcoords="offset points", va="center", fontsize=7)
+        ax.set_yticks(range(len(row)), list(reversed(row)))
+        for label in ax.get_yticklabels():
+            label.set_color(colour(label.get_text()))
+        ax.set_title(f"POMDP level: {lv}")
+        ax.set_xlabel(f"eval return (reward, last-{LAST_N} eval average)")
+        ax.margins(x=0.25)
     return fig
 
 
@@ -112,7 +164,8 @@ def onset_figure(ix: Index, title: str):
         for m, runs in per_method.items():
             x = np.asarray(runs[0].onsets["offsets"], dtype=float)
             values = np.array([r.onsets[series] for r in runs], dtype=float)
-            line, = ax.plot(x, values.mean(axis=0), label=f"{m} ({seeds_text(len(runs))}, "
+            line, = ax.plot(x, values.mean(axis=0), color=colour(m),
+                            label=f"{m} ({seeds_text(len(runs))}, "
                             f"{sum(r.onsets['onsets'] for r in runs)} onsets)")
             if len(runs) > 1:
                 ax.fill_between(x, values.min(axis=0), values.max(axis=0), alpha=0.15,
@@ -140,8 +193,8 @@ def figure(title: str, panels: dict[str, Series], ylabel: str, log: bool = False
                              layout="constrained")
     fig.suptitle(title)
     for ax, (level, series) in zip(axes[0], panels.items()):
-        for label, x, y, band in series:
-            line, = ax.plot(x, y, label=label)
+        for method, label, x, y, band in series:
+            line, = ax.plot(x, y, label=label, color=colour(method))
             if band is not None:
                 ax.fill_between(x, band[0], band[1], alpha=0.15, color=line.get_color())
         ax.set_title(f"POMDP level: {level}")
@@ -178,28 +231,24 @@ def plot_all(ix: Index, levels, setting_name: str, episodes: int, out: Path
          lambda: per_level(lambda lv: trace_series(ix, lv, ("bagsac", "bagsac-state"), "lambda")),
          "lambda_t (weight, unitless)", "target_lambda", False),
     ]
+    drawers = [(name, lambda t=title, p=panels, y=ylabel, lg=log: figure(t, p(), y, lg))
+               for title, panels, ylabel, name, log in plots]
+    drawers += [
+        ("onsets", lambda: onset_figure(ix, "Around the onset of a blind spell, after the warmup: "
+                                            f"mean over onsets, then over seeds\n{setting_name}")),
+        ("final_scores", lambda: forest_figure(
+            ix, levels, f"Final scores: mean over seeds and its interval\n{setting_name}")),
+        ("collision_rate", lambda: collision_bars(
+            ix, levels, f"Eval collision rate, mean over seeds and each seed\n{setting_name}",
+            episodes)),
+    ]
     done = []
-    for title, panels, ylabel, name, log in plots:
+    for name, draw in drawers:
         ix.take_used()
-        fig = figure(title, panels(), ylabel, log)
+        fig = draw()
         drawn = ix.take_used()
         if fig is not None:
             fig.savefig(out / f"{name}.png", dpi=110)
             plt.close(fig)
             done.append((out / f"{name}.png", drawn))
-    ix.take_used()
-    fig = onset_figure(ix, f"Around the onset of a blind spell, after the warmup: mean over onsets, "
-                           f"then over seeds\n{setting_name}")
-    drawn = ix.take_used()
-    if fig is not None:
-        fig.savefig(out / "onsets.png", dpi=110)
-        plt.close(fig)
-        done.append((out / "onsets.png", drawn))
-    fig = collision_bars(ix, levels, f"Eval collision rate, mean over seeds and each seed\n"
-                                     f"{setting_name}", episodes)
-    drawn = ix.take_used()
-    if fig is not None:
-        fig.savefig(out / "collision_rate.png", dpi=110)
-        plt.close(fig)
-        done.append((out / "collision_rate.png", drawn))
     return done

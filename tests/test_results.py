@@ -251,3 +251,34 @@ def test_the_report_names_the_runs_of_each_plot(tmp_path):
              for line in text.splitlines() if line.startswith("![")}
     assert after["learning_curves.png"] == "Runs (2): bagsac-mild-s123, bagsac-mild-s42"
     assert after["lambda.png"] == "Runs (2): bagsac-mild-s123, bagsac-mild-s42"  # every seed pooled
+
+
+def test_one_colour_per_method_in_every_figure_and_the_forest_plot_of_final_scores(tmp_path):
+    from matplotlib.colors import to_hex
+
+    from experiments.plots import METHOD_COLOURS, collision_bars, figure, forest_figure, learning_curves
+    from experiments.runs import scan
+    from experiments.tables import Index
+    for seed, score in ((42, 100.0), (123, 120.0), (7, 110.0)):
+        write_run(tmp_path, "bagsac", "severe", seed, [score] * 5, collisions=[0.2] * 5)
+    write_run(tmp_path, "gsac", "severe", 42, [90.0] * 5)
+    write_run(tmp_path, "gsac", "mild", 42, [80.0] * 5)
+    ix = Index(scan(tmp_path))
+    curves = figure("t", {lv: learning_curves(ix, lv) for lv in ("mild", "severe")}, "return (r)")
+    lines = {line.get_label().split()[0]: to_hex(line.get_color())
+             for ax in curves.axes for line in ax.get_lines()}
+    assert lines == {"gsac": METHOD_COLOURS["gsac"], "bagsac": METHOD_COLOURS["bagsac"]}
+    forest = forest_figure(ix, ("mild", "severe"), "final")
+    severe = forest.axes[1]
+    assert severe.get_title() == "POMDP level: severe"
+    assert [t.get_text() for t in severe.get_yticklabels()] == ["bagsac", "gsac"][::-1]
+    interval = next(line for line in severe.get_lines() if len(line.get_xdata()) == 2)
+    assert list(interval.get_xdata()) == [100.0, 120.0]  # three seeds: their range
+    assert to_hex(interval.get_color()) == METHOD_COLOURS["bagsac"]
+    notes = sorted(t.get_text() for t in severe.texts)
+    assert notes == ["n=1", "n=3, range"]
+    bars = collision_bars(ix, ("mild", "severe"), "collisions", 5)
+    bars.canvas.draw()
+    (ax,), legend = bars.axes, bars.legends[0]
+    xlabel = ax.xaxis.label.get_window_extent()
+    assert legend.get_window_extent().y1 <= xlabel.y0  # the legend below the x-label, clear of it

@@ -88,7 +88,8 @@ def test_the_warmup_grids_vary_only_the_warmup():
     assert {(s.method, s.seed, s.steps, s.env_id) for s in factorial} == {
         ("bagsac", 42, 10_000, "highway-v0")}
     warm = grid("paper-warmup")
-    assert len(warm) == 6 * 3 * 3 and "sac" not in {s.method for s in warm}
+    assert len(warm) == 7 * 3 * 3
+    assert {s.overrides for s in warm if s.method == "sac"} == {()}  # no warmup of its own
     by_method = {s.method: dict(s.overrides) for s in warm}
     assert by_method["fixed"] == {"guidance.shared_warmup": True}  # no ensemble to hold back
     assert by_method["bagsac"] == {"ensemble.train_start": 800}  # its warmup is lambda_max already
@@ -113,3 +114,15 @@ def test_a_grid_slice_runs_serially_or_again_under_run_ids_of_its_own(tmp_path, 
         "sac-severe-highway-s42-50k-repb", "fixed-moderate-highway-s7-50k-repb"]
     with pytest.raises(SystemExit):
         listed("--repeat", "not-alnum")
+
+
+def test_the_headline_grid_goes_seed_by_seed_and_shares_the_paper_warmup_runs():
+    headline = grid("headline")
+    assert len(headline) == 10 * (7 + 4) and len(set(headline)) == len(headline)
+    assert [s.seed for s in headline[:11]] == [42] * 11 and headline[11].seed == 123
+    cells = {(s.method, s.level) for s in headline}
+    assert {s.run_id for s in grid("paper-warmup") if (s.method, s.level) in cells} < {
+        s.run_id for s in headline}  # its seeds 42, 123, 7 are the paper-warmup grid's
+    # sac has no warmup to change: its headline runs are the synchronous grid's
+    assert {s for s in headline if s.method == "sac" and s.seed in (42, 123, 7)} == {
+        s for s in grid("synchronous") if s.method == "sac"}

@@ -123,6 +123,19 @@ def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
+def field_table(cfg: Any) -> list[tuple[str, str, Any]]:
+    """Every field of `cfg` as (dotted name, declared type, value), in declaration order."""
+    rows = []
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            rows += [(f"{f.name}.{name}", kind, v) for name, kind, v in field_table(value)]
+        else:
+            kind = typing.get_type_hints(type(cfg))[f.name]
+            rows.append((f.name, getattr(kind, "__name__", str(kind)), value))
+    return rows
+
+
 _REQUIRED = object()
 
 

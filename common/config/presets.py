@@ -3,7 +3,7 @@ that make the method what it is (paper Sec. 4.1)."""
 
 from __future__ import annotations
 
-from common.config.schema import ConfigError, RunConfig
+from common.config.schema import STRAIGHT_ENV_IDS, ConfigError, RunConfig
 
 
 def _preset_sac(cfg: RunConfig) -> None:
@@ -74,6 +74,7 @@ def preset(method: str, level: str = "mild", env_id: str = "highway-fast-v0", se
     cfg = RunConfig(method=method)
     apply_level(cfg, level)
     cfg.env.env_id = env_id
+    cfg.env.accelerated = env_id in STRAIGHT_ENV_IDS  # stock highway-env elsewhere
     cfg.train.seed = seed
     cfg.train.total_steps = total_steps
     PRESETS[method](cfg)
@@ -88,5 +89,5 @@ def apply_level(cfg: RunConfig, level: str) -> None:
 
 
 def env_short(env_id: str) -> str:
-    """A short name for run ids: highway-v0 -> highway, highway-fast-v0 -> fast."""
+    """A short name for run ids: highway-v0 -> highway, highway-fast-v0 -> fast, merge-v0 -> merge."""
     return "highway" if env_id == "highway-v0" else env_id.removeprefix("highway-").removesuffix("-v0")

@@ -16,7 +16,10 @@ POMDP_LEVELS: dict[str, tuple[float, float]] = {
     # occlusion mode blackout, whose clear spells are mild's and blind spells their own
     "blackout": (0.02, 0.10),
 }
-ENV_IDS = ("highway-v0", "highway-fast-v0")
+# highway-env scenarios the POMDP runs on; the accelerated simulator covers the straight
+# highways, the others run on stock highway-env (env.accelerated false)
+STRAIGHT_ENV_IDS = ("highway-v0", "highway-fast-v0")
+ENV_IDS = STRAIGHT_ENV_IDS + ("merge-v0", "roundabout-v0", "intersection-v0")
 OCCLUSION_MODES = ("iid", "markov", "blackout")
 UPDATE_MODES = ("autograd", "manual", "compiled")
 PLACEMENTS = ("adaptive", "shared", "learner-alone")  # cluster.placement

@@ -6,7 +6,8 @@ import math
 
 from common.config import presets
 from common.config.schema import (ENSEMBLE_TARGETS, ENV_IDS, OCCLUSION_MODES, PLACEMENTS,
-                                  POMDP_LEVELS, UPDATE_MODES, ConfigError, RunConfig)
+                                  POMDP_LEVELS, STRAIGHT_ENV_IDS, UPDATE_MODES, ConfigError,
+                                  RunConfig)
 
 
 def _require(ok: bool, path: str, message: str) -> None:
@@ -22,6 +23,9 @@ def _positive(value: float, path: str) -> None:
 def validate_env(cfg: RunConfig) -> None:
     env = cfg.env
     _require(env.env_id in ENV_IDS, "env.env_id", f"must be one of {ENV_IDS}, got {env.env_id!r}")
+    _require(not env.accelerated or env.env_id in STRAIGHT_ENV_IDS, "env.accelerated",
+             f"the accelerated simulator covers {' and '.join(STRAIGHT_ENV_IDS)} only; "
+             f"{env.env_id} runs with env.accelerated=false")
     _positive(env.policy_frequency, "env.policy_frequency")
     _require(env.observed_vehicles >= 1, "env.observed_vehicles", "must be >= 1")
     for key in ("observation", "action"):

@@ -20,11 +20,9 @@ from common.env.spec import KINEMATIC_FEATURES, check_installed
 from common.env.spells import SpellSchedule
 
 
-def make_highway(env_cfg: EnvConfig) -> gym.Env:
-    """A highway-env instance with Kinematics observations and continuous actions; accelerated
-    (common.env.fastsim, bit-identical; its compiled core unless `env_cfg.compiled` is false)
-    unless `env_cfg.accelerated` is false."""
-    config = {
+def highway_config(env_cfg: EnvConfig) -> dict:
+    """The config handed to highway-env: Kinematics observations, continuous actions."""
+    return {
         "observation": {
             "type": "Kinematics",
             "vehicles_count": env_cfg.observed_vehicles,
@@ -37,6 +35,13 @@ def make_highway(env_cfg: EnvConfig) -> gym.Env:
         "policy_frequency": env_cfg.policy_frequency,
         **env_cfg.highway_config,
     }
+
+
+def make_highway(env_cfg: EnvConfig) -> gym.Env:
+    """A highway-env instance with Kinematics observations and continuous actions; accelerated
+    (common.env.fastsim, bit-identical; its compiled core unless `env_cfg.compiled` is false)
+    unless `env_cfg.accelerated` is false."""
+    config = highway_config(env_cfg)
     if env_cfg.accelerated:
         check_installed(env_cfg)
         return fastsim.make_env(env_cfg.env_id, config, compiled=env_cfg.compiled)

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from common.config import POMDP_LEVELS, PRESETS, ConfigError, RunConfig, apply_level, \
-    env_short, preset, set_field, update_from_dict
+    STRAIGHT_ENV_IDS, env_short, field_table, preset, set_field, update_from_dict
 from common.run.checks import check_run
 
 
@@ -30,6 +30,10 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="FIELD=VALUE", help="override any field, e.g. guidance.lambda_max=0.3")
     parser.add_argument("--run-id", help="directory name under runs/ (default: derived, timestamped)")
     parser.add_argument("--runs-dir", help="where run directories go (default runs)")
+    parser.add_argument("--print-config", action="store_true",
+                        help="print the resolved config as JSON and exit")
+    parser.add_argument("--list-fields", action="store_true",
+                        help="list every config field (name, type, resolved value) and exit")
 
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
@@ -53,6 +57,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         value = getattr(args, flag)
         if value is not None:
             set_field(cfg, dotted, value)
+    if args.env_id is not None:  # another scenario runs on stock highway-env
+        cfg.env.accelerated = cfg.env.accelerated and cfg.env.env_id in STRAIGHT_ENV_IDS
     for item in args.overrides:
         key, sep, value = item.partition("=")
         if not sep:
@@ -69,7 +75,17 @@ def parse_config(parser: argparse.ArgumentParser, argv: list[str] | None = None
     """Parse flags into (namespace, validated config); a ConfigError exits 2 with one line."""
     args = parser.parse_args(argv)
     try:
-        return args, config_from_args(args)
+        cfg = config_from_args(args)
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+    if args.print_config:
+        print(json.dumps(cfg.to_dict(), indent=2))
+        raise SystemExit(0)
+    if args.list_fields:
+        rows = field_table(cfg)
+        width = max(len(name) for name, _, _ in rows)
+        for name, kind, value in rows:
+            print(f"{name:<{width}}  {kind:<6}  {json.dumps(value)}")
+        raise SystemExit(0)
+    return args, cfg

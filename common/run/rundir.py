@@ -117,11 +117,16 @@ def prepare(run_dir: Path, cfg: RunConfig, resume: bool, process: str) -> None:
         except (OSError, ValueError):
             raise ConfigError(f"run_id: no run {cfg.run_id!r} to resume in {run_dir}") from None
         differing = config_differences(cfg.to_dict(), saved, across_versions=True)
+        saved_steps = saved.get("train", {}).get("total_steps", cfg.train.total_steps)
+        extends = cfg.train.total_steps > saved_steps
+        if extends:  # continuing a run to more steps, from its latest (or final) checkpoint
+            differing.remove("train.total_steps")
         if differing:
             raise ConfigError(f"{differing[0]}: differs from the config of the run to resume "
                               f"({len(differing)} field(s) differ)")
-        if status_of(run_dir) == "done":
-            raise ConfigError(f"run_id: run {cfg.run_id!r} is finished; nothing to resume")
+        if status_of(run_dir) == "done" and not extends:
+            raise ConfigError(f"run_id: run {cfg.run_id!r} is finished; nothing to resume "
+                              f"(a larger train.total_steps extends it)")
         if not checkpoint_path(run_dir, process).exists():
             raise ConfigError(f"run_id: run {cfg.run_id!r} has no checkpoint of {process} yet "
                               f"(train.checkpoint_every={cfg.train.checkpoint_every}); start it again")

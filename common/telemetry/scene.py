@@ -15,7 +15,7 @@ import numpy as np
 import rerun as rr
 
 from common.telemetry import blueprint as layout
-from common.config import RunConfig
+from common.config import STRAIGHT_ENV_IDS, RunConfig
 from common.env.spec import KINEMATIC_FEATURES
 from common.env.pomdp import PomdpEnv, Step
 from common.telemetry.recorder import Telemetry
@@ -157,6 +157,6 @@ class SceneLogger:
 
 def scene_logger(cfg: RunConfig, telemetry: Telemetry) -> SceneLogger | None:
     """The evaluation's scene logger, or None when `train.eval_scene` is off."""
-    if not cfg.train.eval_scene:
-        return None
+    if not cfg.train.eval_scene or cfg.env.env_id not in STRAIGHT_ENV_IDS:
+        return None  # the scene draws straight lanes only
     return SceneLogger(telemetry, cfg.env.observed_vehicles, len(KINEMATIC_FEATURES))

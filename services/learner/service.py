@@ -28,6 +28,7 @@ import torch
 
 from common.run import builder
 from common.run import checkpoint
+from common.run import policy_file
 from common.run.summary import UNSET, RunSummary
 from common.run.throughput import Throughput
 from common.run.acting import ActingPolicy
@@ -598,6 +599,8 @@ class LearnerService:
             replay_streams=([ring.size for ring in self.replay.streams]
                             if ctx.cfg.recurrent.enabled else UNSET))
         self.metrics.write("summary", self.env_steps, **summary.to_dict())
+        if not (failure or stopped):
+            policy_file.save(ctx.run_dir, self.learner, ctx.cfg, self.env_steps)
         summary.write(ctx.run_dir)
         if stopped:
             ctx.say(f"stopped at env step {self.env_steps}, update {self.learner.updates}; "

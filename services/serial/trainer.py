@@ -17,6 +17,7 @@ import torch
 
 from common.run import builder
 from common.run import checkpoint
+from common.run import policy_file
 from common.run import provenance
 from common.run.summary import RunSummary
 from common.run.throughput import Throughput
@@ -149,8 +150,8 @@ class SerialTrainer:
         self.t += 1
         if self.t % tr.progress_every == 0 or self.t == tr.total_steps:
             self._progress(self.t, self._train_seconds(), lam, u)
-        if tr.checkpoint_every and self.t % tr.checkpoint_every == 0 and self.t < tr.total_steps:
-            self._checkpoint()
+        if tr.checkpoint_every and (self.t % tr.checkpoint_every == 0 or self.t == tr.total_steps):
+            self._checkpoint()  # the last one at the end: a finished run can be extended
 
     def _checkpoint(self) -> None:
         """Everything the rest of the run depends on, written atomically."""
@@ -191,6 +192,8 @@ class SerialTrainer:
             checkpoint_seconds=max(self.checkpoint_seconds, default=None),
             run_dir=str(self.run_dir))
         self.metrics.write("summary", steps, **summary.to_dict())
+        if not failure:
+            policy_file.save(self.run_dir, self.learner, cfg, steps)
         if self.onsets is not None:
             self.onsets.write(self.run_dir)
         try:
