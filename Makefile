@@ -13,8 +13,10 @@ ACTORS ?= 2
 ARGS ?=
 RUN ?= $(shell cat runs/.current 2>/dev/null)
 RESUME ?=
-# `make up RESUME=<run id>` / `make train RESUME=<run id>` continue that run from its checkpoint
-START_FLAGS = $(if $(RESUME),--config runs/$(RESUME)/config.json --resume,$(RUN_FLAGS))
+# `make up RESUME=<run id>` / `make train RESUME=<run id>` continue that run from its checkpoint;
+# with STEPS= given as well, a finished serial run is extended to that many steps
+START_FLAGS = $(if $(RESUME),--config runs/$(RESUME)/config.json --resume \
+	$(if $(filter command line,$(origin STEPS)),--steps $(STEPS)),$(RUN_FLAGS))
 RUN_FLAGS = --method $(METHOD) --level $(LEVEL) --env $(ENV) --seed $(SEED) --steps $(STEPS) \
 	$(if $(UPDATE),--set sac.update=$(UPDATE))
 # UPDATE=compiled: the learner's update through torch.compile (sac.update; default manual)

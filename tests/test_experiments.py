@@ -292,7 +292,7 @@ def test_smoke_grid_interrupted_resumed_and_reported(tmp_path):
         assert f"| {spec.method} | ours | {np.mean(last):.1f} ± {np.std(last):.1f} (1 seed" in text
     pngs = {p.name for p in (tmp_path / "report").glob("*/*.png")}
     assert pngs == {"learning_curves.png", "lambda.png", "disagreement.png", "target_lambda.png",
-                    "collision_rate.png"}
+                    "collision_rate.png", "final_scores.png"}
 
 
 @pytest.mark.slow

@@ -218,7 +218,7 @@ def test_plots_leave_out_panels_without_data(tmp_path):
     report(tmp_path, tmp_path / "o")
     pngs = {p.name: p for p in (tmp_path / "o").rglob("*.png")}
     # the lambda and u plots have no data at all; the evaluations give returns and collisions
-    assert set(pngs) == {"learning_curves.png", "collision_rate.png"}
+    assert set(pngs) == {"learning_curves.png", "collision_rate.png", "final_scores.png"}
     height, width = imread(pngs["learning_curves.png"]).shape[:2]
     assert width < 1.8 * height  # one panel (severe), not three (two are 2.2x as wide as high)
 
@@ -271,7 +271,8 @@ def test_one_colour_per_method_in_every_figure_and_the_forest_plot_of_final_scor
     forest = forest_figure(ix, ("mild", "severe"), "final")
     severe = forest.axes[1]
     assert severe.get_title() == "POMDP level: severe"
-    assert [t.get_text() for t in severe.get_yticklabels()] == ["bagsac", "gsac"][::-1]
+    # bottom to top: the report's method order reads from the top down
+    assert [t.get_text() for t in severe.get_yticklabels()] == ["bagsac", "gsac"]
     interval = next(line for line in severe.get_lines() if len(line.get_xdata()) == 2)
     assert list(interval.get_xdata()) == [100.0, 120.0]  # three seeds: their range
     assert to_hex(interval.get_color()) == METHOD_COLOURS["bagsac"]
