@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 from typing import Any, Iterator
 
+from common.telemetry import tensorboard as tensorboard_events
+
 
 def _clean(value: Any) -> Any:
     """JSON has no NaN/inf: write them as null."""
@@ -30,9 +32,10 @@ class MetricsWriter:
     """Appends records to `path`; flushes on every non-step record, every FLUSH_EVERY_S
     seconds and on close, so a killed process loses at most a few seconds of step records."""
 
-    def __init__(self, path: Path, resume_at: int | None = None):
+    def __init__(self, path: Path, resume_at: int | None = None, tensorboard: bool = True):
         """A new file, or (`resume_at`) the existing one cut back to that many bytes: the records
-        written after a checkpoint go, so a resumed run repeats none."""
+        written after a checkpoint go, so a resumed run repeats none. `tensorboard`: the same
+        records as event files under tb/ beside it, rebuilt from the file on a resume."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if resume_at is None:
@@ -42,15 +45,24 @@ class MetricsWriter:
                 f.truncate(resume_at)
             self.file = self.path.open("a", encoding="utf-8")
         self.start = self.flushed = time.monotonic()
+        self.events = None
+        if tensorboard:
+            kept = list(read_metrics(self.path)) if resume_at else []
+            self.events = tensorboard_events.write_all(self.path.parent / tensorboard_events.DIRNAME,
+                                                       kept, time.time())
 
     def write(self, kind: str, env_step: int, **values: Any) -> None:
         record = {"kind": kind, "env_step": int(env_step),
                   "wall": round(time.monotonic() - self.start, 3)}
         record.update({k: _clean(v) for k, v in values.items()})
         self.file.write(json.dumps(record) + "\n")
+        if self.events is not None:
+            self.events.write(record)
         now = time.monotonic()
         if kind != "step" or now - self.flushed > FLUSH_EVERY_S:
             self.file.flush()
+            if self.events is not None:
+                self.events.flush()
             self.flushed = now
 
     def tell(self) -> int:
@@ -61,6 +73,8 @@ class MetricsWriter:
     def close(self) -> None:
         if not self.file.closed:
             self.file.close()
+        if self.events is not None:
+            self.events.close()
 
 
 def read_metrics(path: Path, kind: str | None = None) -> Iterator[dict[str, Any]]:
