@@ -5,7 +5,8 @@ from rerun.chunk import RrdReader
 
 from common.run import builder
 from common.run.acting import ActingPolicy, evaluate
-from common.telemetry.scene import scene_logger, to_metres
+from common.env.pomdp import in_metres
+from common.telemetry.scene import scene_logger
 from common.telemetry.recorder import Telemetry, eval_entities
 from tests.conftest import small_config
 
@@ -55,11 +56,12 @@ def test_the_first_eval_episode_is_logged_frame_by_frame(tmp_path):
     assert eval_rows and all(f is None for f, _ in eval_rows)  # later scalars are not on the scene timeline
 
 
-def test_to_metres_undoes_the_normalisation(tmp_path):
+def test_in_metres_undoes_the_normalisation(tmp_path):
     cfg = small_config("bagsac", tmp_path)
     env = builder.make_eval_envs(cfg)[0]
     state, _ = env.reset(seed=3)
-    rows = to_metres(env, state.reshape(cfg.env.observed_vehicles, -1))
+    rows = in_metres(env.env.unwrapped.observation_type,
+                     state.reshape(cfg.env.observed_vehicles, -1))
     ego = env.env.unwrapped.vehicle
     assert np.allclose(rows[0, 1:3], ego.position, atol=1e-3)
     others = [v for v in env.env.unwrapped.road.vehicles if v is not ego]

@@ -20,7 +20,7 @@ POMDP_LEVELS: dict[str, tuple[float, float]] = {
 # highways, the others run on stock highway-env (env.accelerated false)
 STRAIGHT_ENV_IDS = ("highway-v0", "highway-fast-v0")
 ENV_IDS = STRAIGHT_ENV_IDS + ("merge-v0", "roundabout-v0", "intersection-v0")
-OCCLUSION_MODES = ("iid", "markov", "blackout")
+OCCLUSION_MODES = ("iid", "markov", "blackout", "sight")  # sight: common/env/sight.py
 UPDATE_MODES = ("autograd", "manual", "compiled")
 PLACEMENTS = ("adaptive", "shared", "learner-alone")  # cluster.placement
 ENSEMBLE_TARGETS = ("obs", "state")

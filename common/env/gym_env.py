@@ -26,7 +26,7 @@ ENV_ID = "bagsac/HighwayPOMDP-v0"
 
 class HighwayPOMDPEnv(gym.Env):
     """The paper's POMDP (Eq. 1) over highway-env. `level`: mild, moderate, severe or blackout;
-    `history`: K; `env_id`: the highway-env scenario; `occlusion_mode`: iid, markov or blackout;
+    `history`: K; `env_id`: the highway-env scenario; `occlusion_mode`: iid, markov, blackout or sight (line of sight);
     any other PomdpConfig or EnvConfig field by name (for example noise_std=0.2)."""
 
     metadata = {"render_modes": []}

@@ -9,6 +9,7 @@ rows get Gaussian noise on x, y, vx, vy (presence stays 1, empty rows stay 0).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers the highway-* ids)
@@ -17,6 +18,7 @@ import numpy as np
 from common.env import fastsim
 from common.config import EnvConfig, PomdpConfig
 from common.env.spec import KINEMATIC_FEATURES, check_installed
+from common.env.sight import hidden_by_nearer
 from common.env.spells import SpellSchedule
 
 
@@ -80,16 +82,31 @@ class Occluder:
         return self.occluded
 
 
-class ObservationModel:
-    """Turns a clean Kinematics matrix s_t into the sensor observation o_t."""
+def in_metres(observation_type, rows: np.ndarray) -> np.ndarray:
+    """Kinematics rows (presence, x, y, vx, vy) with x, y back in metres (undoing highway-env's
+    normalisation when it is on); x, y of rows 1.. stay relative to the ego."""
+    out = np.asarray(rows, dtype=np.float64).copy()
+    if observation_type.normalize:
+        for col, feature in ((1, "x"), (2, "y")):
+            lo, hi = observation_type.features_range[feature]
+            out[:, col] = lo + (out[:, col] + 1.0) * (hi - lo) / 2.0
+    return out
 
-    def __init__(self, pomdp: PomdpConfig, num_rows: int, rng: np.random.Generator):
+
+class ObservationModel:
+    """Turns a clean Kinematics matrix s_t into the sensor observation o_t. In occlusion mode
+    sight, `metres` maps the matrix's x, y to metres for the line-of-sight test."""
+
+    def __init__(self, pomdp: PomdpConfig, num_rows: int, rng: np.random.Generator,
+                 metres: Callable[[np.ndarray], np.ndarray] | None = None):
         self.sigma = pomdp.sigma
         self.blind_sigma, self.blind_p = pomdp.blind_noise_std, pomdp.blind_occlusion_prob
         self.occluder = Occluder(num_rows, pomdp.p_occlude, pomdp.occlusion_mode,
                                  pomdp.mean_burst_length, rng)
         self.spells = SpellSchedule(pomdp, rng) if pomdp.occlusion_mode == "blackout" else None
         self.blind = False  # whether the latest observation fell in a blind spell
+        self.metres = metres if pomdp.occlusion_mode == "sight" else None
+        self.occluded = np.zeros(num_rows, dtype=bool)  # the latest observation's hidden rows
         self.reseed(rng)
 
     def reseed(self, rng: np.random.Generator) -> None:
@@ -111,7 +128,11 @@ class ObservationModel:
             self.blind = self.spells.advance()
             if self.blind:
                 sigma, p = self.blind_sigma, self.blind_p
-        occluded = self.occluder.sample(p)
+        if self.metres is not None:
+            occluded = hidden_by_nearer(self.metres(state))
+        else:
+            occluded = self.occluder.sample(p)
+        self.occluded = occluded
         obs[occluded] = 0.0
         if sigma > 0:
             noisy = (obs[:, 0] > 0.5).nonzero()[0]  # occluded rows are all zero by now
@@ -160,7 +181,8 @@ class PomdpEnv:
         self.seed = seed
         self._needs_seed = True
         rows = env_cfg.observed_vehicles
-        self.obs_model = ObservationModel(pomdp, rows, np.random.default_rng([seed, 1]))
+        self.obs_model = ObservationModel(pomdp, rows, np.random.default_rng([seed, 1]),
+                                          lambda s: in_metres(self.env.unwrapped.observation_type, s))
         self.history = History(pomdp.history_length, env_cfg.observed_vehicles * len(KINEMATIC_FEATURES))
         self.env.action_space.seed(seed)
 

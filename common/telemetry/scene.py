@@ -17,7 +17,7 @@ import rerun as rr
 from common.telemetry import blueprint as layout
 from common.config import STRAIGHT_ENV_IDS, RunConfig
 from common.env.spec import KINEMATIC_FEATURES
-from common.env.pomdp import PomdpEnv, Step
+from common.env.pomdp import PomdpEnv, Step, in_metres
 from common.telemetry.recorder import Telemetry
 
 WINDOW_M = (-60.0, 140.0)  # the x range drawn, relative to the ego
@@ -25,18 +25,6 @@ EGO, CRASHED, TRUE, OCCLUDED, OBSERVED = ((44, 160, 44), (214, 39, 40), (31, 119
                                           (90, 90, 90), (255, 127, 14))
 OTHER, LANE, STRIPE = (170, 170, 170), (230, 230, 230), (130, 130, 130)
 STRIPED = 1  # highway_env.road.lane.LineType.STRIPED; NONE is 0
-
-
-def to_metres(env: PomdpEnv, rows: np.ndarray) -> np.ndarray:
-    """Kinematics rows (presence, x, y, vx, vy) with x, y back in metres (undoing highway-env's
-    normalisation when it is on); x, y of rows 1.. stay relative to the ego."""
-    obs_type = env.env.unwrapped.observation_type
-    out = np.asarray(rows, dtype=np.float64).copy()
-    if obs_type.normalize:
-        for col, feature in ((1, "x"), (2, "y")):
-            lo, hi = obs_type.features_range[feature]
-            out[:, col] = lo + (out[:, col] + 1.0) * (hi - lo) / 2.0
-    return out
 
 
 class SceneLogger:
@@ -90,10 +78,11 @@ class SceneLogger:
         ego = env.env.unwrapped.vehicle
         ego_x, ego_y = float(ego.position[0]), float(ego.position[1])
         half = (ego.LENGTH / 2, ego.WIDTH / 2)
-        state = to_metres(env, out.state.reshape(self.rows, self.features))
-        observed = to_metres(env, out.history[-self.rows * self.features:]
+        obs_type = env.env.unwrapped.observation_type
+        state = in_metres(obs_type, out.state.reshape(self.rows, self.features))
+        observed = in_metres(obs_type, out.history[-self.rows * self.features:]
                              .reshape(self.rows, self.features))
-        occluded = env.obs_model.occluder.occluded
+        occluded = env.obs_model.occluded
         boxes: list[tuple] = []  # (center, half size, colour, label)
         for v in env.env.unwrapped.road.vehicles:
             dx = float(v.position[0]) - ego_x
