@@ -31,7 +31,7 @@ GRID ?= smoke
 JOBS ?= 1
 RESULTS ?=
 
-.PHONY: install test test-fast mutants up down status view train experiment report export eval bench bench-peer bench-highway-1.8.2 certs clean
+.PHONY: install test test-fast mutants up down status view train experiment report export eval transfer bench bench-peer bench-highway-1.8.2 certs clean
 
 # Idempotent and silent once installed; reinstalls when pyproject.toml changes, and rebuilds
 # the compiled simulator when its source changes (where it cannot be built, one line says why).
@@ -111,6 +111,13 @@ eval: install
 	@test -n "$(RUN)" || { echo "no run: make eval RUN=<run or results dir>"; exit 1; }
 	$(PY) -m experiments.evaluate $(RUN) --episodes $(EPISODES) $(if $(LEVEL),--level $(LEVEL)) \
 		$(if $(SEED),--seed $(SEED)) $(ARGS)
+
+# Each run's policy scored at every POMDP level (transfer.json, the report's transfer table):
+# RUN="runs/<id> results/<id>..." (default every run and result with a policy.pt).
+transfer: install
+	$(PY) -m experiments.transfer \
+		$(or $(RUN),$(patsubst %/policy.pt,%,$(wildcard runs/*/policy.pt results/*/policy.pt))) \
+		--episodes $(EPISODES) $(ARGS)
 
 # Simulation, update and training throughput (serial vs cluster), side by side in one run;
 # writes bench-results/bench.json and bench.png, e.g. `make bench ARGS="--only sim"`.

@@ -5,8 +5,9 @@ small enough to commit, from which `experiments.report --results` gives the same
 - `config.json`, `summary.json`, `provenance.json` (the code commit, library versions, machine
   and mode that made it, common.run.provenance; absent from runs made before it existed) and,
   with blind spells and an ensemble, `onsets.json` (lambda_t and log10 u_t around blind-spell
-  onsets, common.run.onsets) and `policy.pt` (the trained actors and D, common.run.policy_file;
-  absent from runs made before it existed): the run's own files, unchanged;
+  onsets, common.run.onsets), `policy.pt` (the trained actors and D, common.run.policy_file;
+  absent from runs made before it existed) and `transfer.json` (experiments.transfer): the
+  run's own files, unchanged;
 - `evals.jsonl`: every eval record of its metrics.jsonl, by env step;
 - `trace.csv`: header `env_step,lambda,u,u_lo,u_hi`, at most 2,000 step records evenly spaced
   over the run (first and last kept), values to 4 significant digits. An empty cell repeats
@@ -38,7 +39,8 @@ from pathlib import Path
 import numpy as np
 
 from common.run import policy_file, provenance
-from experiments.runs import EVALS, META, ONSETS, TRACE, TRACE_COLUMNS, UnreadableRun, load_run
+from experiments.runs import (EVALS, META, ONSETS, TRACE, TRACE_COLUMNS, TRANSFER, UnreadableRun,
+                              load_run)
 
 MAX_POINTS = 2000
 
@@ -80,7 +82,8 @@ def export_run(run_dir: Path, out: Path) -> Path:
     tmp = out / f".{run.run_id}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for name in ("config.json", "summary.json", ONSETS, provenance.FILENAME, policy_file.FILENAME):
+    for name in ("config.json", "summary.json", ONSETS, provenance.FILENAME, policy_file.FILENAME,
+                 TRANSFER):
         if (run_dir / name).exists():
             shutil.copyfile(run_dir / name, tmp / name)
     (tmp / EVALS).write_text("".join(json.dumps(e) + "\n" for e in run.evals))

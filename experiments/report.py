@@ -34,9 +34,10 @@ from experiments.grids import UNGUIDED
 from experiments.plots import plot_all
 from experiments.runs import Run, scan
 from experiments.tables import (
-    Index, Table, activity_table, cohorts_table, collapse_table, collision_table, disagreement_table, driving_cell,
+    Index, Table, activity_table, cohorts_table, collapse_table, collision_table,
+    disagreement_table, driving_cell,
     intervals_table, main_table, memory_table, multiseed_table, onsets_table, pairwise_table,
-    per_level_table, seeds_needed_table, spells_table)
+    per_level_table, seeds_needed_table, spells_table, transfer_table)
 
 
 def tables_for(ix: Index) -> list[Table]:
@@ -53,6 +54,7 @@ def tables_for(ix: Index) -> list[Table]:
         lambda: disagreement_table(ix, levels),
         lambda: activity_table(ix, [m for m in methods if m not in UNGUIDED], levels),
         lambda: collapse_table(ix, [m for m in methods if m not in UNGUIDED], levels),
+        lambda: transfer_table(ix, methods, levels),
         lambda: per_level_table("Driving: mean speed, collision rate, mean |jerk| (last-5 evals)",
                                 ix, methods, levels, driving_cell,
                                 "The paper gives no speed or jerk (its collision rates are "

@@ -29,6 +29,7 @@ LAST_N = 5
 TRACE_COLUMNS = ("env_step", "lambda", "u", "u_lo", "u_hi", "lambda_rows_mean")
 META, EVALS, TRACE = "meta.json", "evals.jsonl", "trace.csv"
 ONSETS = "onsets.json"  # common.run.onsets, written by the ensemble (or serial trainer)
+TRANSFER = "transfer.json"  # experiments.transfer: the policy scored at every level
 # fields that never make a run a variant of its method
 NOT_A_VARIANT = {"run_id", "repeat", "method", "runs_dir", "pomdp.level", "env.env_id", "train.seed",
                  "train.total_steps", "train.progress_every", "train.torch_threads",
@@ -78,6 +79,7 @@ class Run:
     onsets: dict[str, Any] = field(default_factory=dict)  # onsets.json (blind spells), {} if none
     provenance: dict[str, Any] = field(default_factory=dict)  # provenance.json, {} if none (older)
     collapse: Collapse | None = None  # lambda_t's collapse after the warmup (calibrated schedules)
+    transfer: dict[str, Any] = field(default_factory=dict)  # transfer.json, {} if not scored
 
     @property
     def method(self) -> str:
@@ -242,6 +244,7 @@ def load_run(run_dir: Path) -> Run:
         raise UnreadableRun(f"{type(exc).__name__}: {exc}") from None
     run.ignored = tuple(ignored)
     run.onsets = _read_json(run_dir / ONSETS)
+    run.transfer = _read_json(run_dir / TRANSFER)
     run.provenance = provenance.read(run_dir)
     return run
 

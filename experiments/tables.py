@@ -12,6 +12,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from common.config import POMDP_LEVELS
 from experiments import paper
 from experiments.grids import ALL_METHODS, CLAIMS_METHODS, PAPER_LEVELS, PAPER_SEEDS
 from experiments.collapse import SETTLED_SHARE, WINDOW
@@ -547,3 +548,27 @@ def collapse_table(ix: Index, methods, levels) -> Table:
                  f"{WINDOW:,}-step window active under {100 * SETTLED_SHARE:.0f}% (it stays down). "
                  "Paper (Sec. 4.4): active on ~3% of steps at mild and moderate, 5.6% at severe "
                  "(seed 42), lambda_min within ~3K steps at every level.")
+
+
+def transfer_table(ix: Index, methods, levels) -> Table:
+    """Each method and training level with scored policies (experiments.transfer): the mean
+    return over seeds at each POMDP level it was scored at, on the same scenarios for all."""
+    rows, scored_at, episodes = [], list(POMDP_LEVELS), set()
+    for m in methods:
+        for trained in levels:
+            for variant in ix.variants(m, trained):
+                runs = [r for r in ix.get(m, trained, variant) if r.transfer]
+                if not runs:
+                    continue
+                episodes.update(r.transfer["episodes"] for r in runs)
+                cells = []
+                for lv in scored_at:
+                    values = [r.transfer["scores"][lv]["mean_return"] for r in runs
+                              if lv in r.transfer["scores"]]
+                    cells.append(fmt(float(np.mean(values))) if values else NA)
+                rows.append([m, variant_text(variant), trained, str(len(runs)), *cells])
+    return Table("Transfer: trained at one level, scored at each (mean return, mean over seeds)",
+                 ["method", "variant", "trained at", "seeds", *scored_at], rows,
+                 f"Each run's policy.pt, its deterministic control actor on o_t, over "
+                 f"{', '.join(str(e) for e in sorted(episodes)) or 'n/a'} episodes seeded "
+                 "10,000 + i at every level (`python -m experiments.transfer`).")

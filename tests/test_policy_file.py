@@ -68,3 +68,26 @@ def test_wilson_interval_of_a_proportion():
     assert low == 0.0 and 0.16 < high < 0.17  # 0 of 20: [0, 16.1%]
     low, high = wilson(10, 20)
     assert 0.29 < low < 0.30 and 0.70 < high < 0.71
+
+
+def test_a_policy_scored_at_every_level_fills_the_reports_transfer_table(tmp_path, capsys):
+    from experiments.export import export_run
+    from experiments.report import report
+    from experiments.transfer import FILENAME, main as transfer_main
+
+    cfg, run_dir = finished_run(tmp_path / "runs", method="sac", steps=300)
+    (tmp_path / "runs" / "no-policy").mkdir()
+    assert transfer_main([str(run_dir), str(tmp_path / "runs" / "no-policy"),
+                          "--episodes", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "skipped: " in out and "trained at mild; full " in out  # full: no occlusion, no noise
+    saved = json.loads((run_dir / FILENAME).read_text())
+    assert set(saved["scores"]) == {"full", "mild", "moderate", "severe", "blackout"}
+    assert saved["scores"]["blackout"]["occlusion_mode"] == "blackout"
+    full, mild = (saved["scores"][lv]["mean_return"] for lv in ("full", "mild"))
+    exported = export_run(run_dir, tmp_path / "results")
+    assert (exported / FILENAME).exists() and (exported / "policy.pt").exists()
+    text = report(tmp_path / "results", tmp_path / "o", plots=False)
+    table = text.split("### Transfer")[1].split("###")[0]
+    assert f"| mild | 1 | {full:.1f} | {mild:.1f} |" in table and table.count("| sac |") == 1
+    assert "over 2 episodes" in table

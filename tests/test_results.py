@@ -182,9 +182,9 @@ def test_report_from_results_equals_report_from_runs(tmp_path):
     assert "| bagsac | moderate | num_members=1 | s42 | n/a |" in ours
     assert ours.replace(str(runs), "DIR") == theirs.replace(str(results), "DIR")
     csvs = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*.csv"))
-    assert len(csvs) == 35  # among them the intervals, pairwise tests and seeds needed at each
+    assert len(csvs) == 36  # among them the intervals, pairwise tests and seeds needed at each
     # level, the intervals of each ablation, the per-seed rows of each ablation but the guidance
-    # modes, and lambda_t's collapse
+    # modes, lambda_t's collapse and the transfer table
     for path in csvs:
         assert (tmp_path / "a" / path).read_text() == (tmp_path / "b" / path).read_text()
     pngs = {p.name for p in (tmp_path / "b").rglob("*.png")}
