@@ -105,12 +105,12 @@ export: install
 	$(PY) -m experiments.export $(addprefix runs/,$(RUN)) --out $(or $(RESULTS),results)
 
 # Score a trained policy (a run's or an export's policy.pt): RUN=runs/<id> or results/<id>,
-# optionally LEVEL=severe EPISODES=20 SEED=0 ARGS="--set pomdp.occlusion_mode=markov".
+# optionally LEVEL=severe EPISODES=20 SEED=0 VIDEO=out.mp4 ARGS="--set pomdp.occlusion_mode=markov".
 EPISODES ?= 20
 eval: install
 	@test -n "$(RUN)" || { echo "no run: make eval RUN=<run or results dir>"; exit 1; }
 	$(PY) -m experiments.evaluate $(RUN) --episodes $(EPISODES) $(if $(LEVEL),--level $(LEVEL)) \
-		$(if $(SEED),--seed $(SEED)) $(ARGS)
+		$(if $(SEED),--seed $(SEED)) $(if $(VIDEO),--video $(VIDEO)) $(ARGS)
 
 # Each run's policy scored at every POMDP level (transfer.json, the report's transfer table):
 # RUN="runs/<id> results/<id>..." (default every run and result with a policy.pt).

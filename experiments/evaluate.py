@@ -7,6 +7,7 @@ Prints the mean return with its interval over episodes (experiments.stats: the r
 episodes, a 95% percentile bootstrap from 5), the collision rate with its 95% Wilson interval,
 and the mean speed; `--json` writes them to a file as well. Episode i is seeded `SEED + i`
 (default: the run's own evaluation seeds, so the scores repeat its last evaluation's).
+`--video out.mp4` also films the first of them (experiments.video).
 """
 
 from __future__ import annotations
@@ -90,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="FIELD=VALUE", help="any other field, e.g. pomdp.occlusion_mode=markov")
     parser.add_argument("--json", type=Path, help="also write the scores to this file")
+    parser.add_argument("--video", type=Path, metavar="OUT.mp4",
+                        help="also write the first episode as an MP4, occluded vehicles outlined")
     args = parser.parse_args(argv)
     try:
         cfg, policy, _ = policy_file.load(policy_path(args.run))
@@ -110,6 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     print(describe(result))
     if args.json:
         args.json.write_text(json.dumps(asdict(result), indent=2) + "\n")
+    if args.video:
+        from experiments.video import record
+        frames = record(cfg, policy, args.video, result.base_seed)
+        print(f"video: {args.video} ({frames} frames at {cfg.env.policy_frequency} per second)")
     return 0
 
 

@@ -91,3 +91,20 @@ def test_a_policy_scored_at_every_level_fills_the_reports_transfer_table(tmp_pat
     table = text.split("### Transfer")[1].split("###")[0]
     assert f"| mild | 1 | {full:.1f} | {mild:.1f} |" in table and table.count("| sac |") == 1
     assert "over 2 episodes" in table
+
+
+def test_the_video_shows_the_episode_with_the_occluded_vehicles_outlined(tmp_path, capsys):
+    import imageio.v2 as imageio
+    import numpy as np
+
+    from experiments.video import OCCLUDED_RGB
+
+    _, run_dir = finished_run(tmp_path, method="sac", steps=300)
+    video = tmp_path / "drive.mp4"
+    assert evaluate_main([str(run_dir), "--episodes", "1", "--level", "severe",
+                          "--video", str(video)]) == 0
+    frames = int(capsys.readouterr().out.split("video: ")[1].split("(")[1].split()[0])
+    read = imageio.mimread(video, memtest=False)
+    assert len(read) == frames > 1 and read[0].ndim == 3
+    red = [np.all(np.abs(f.astype(int) - OCCLUDED_RGB) < 60, axis=-1).sum() for f in read]
+    assert max(red) > 20  # at severe occlusion some neighbour is outlined (lossy codec: near)

@@ -39,15 +39,16 @@ def highway_config(env_cfg: EnvConfig) -> dict:
     }
 
 
-def make_highway(env_cfg: EnvConfig) -> gym.Env:
+def make_highway(env_cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
     """A highway-env instance with Kinematics observations and continuous actions; accelerated
     (common.env.fastsim, bit-identical; its compiled core unless `env_cfg.compiled` is false)
-    unless `env_cfg.accelerated` is false."""
+    unless `env_cfg.accelerated` is false. `render_mode`: highway-env's (rgb_array for video)."""
     config = highway_config(env_cfg)
     if env_cfg.accelerated:
         check_installed(env_cfg)
-        return fastsim.make_env(env_cfg.env_id, config, compiled=env_cfg.compiled)
-    return gym.make(env_cfg.env_id, config=config)
+        return fastsim.make_env(env_cfg.env_id, config, compiled=env_cfg.compiled,
+                                render_mode=render_mode)
+    return gym.make(env_cfg.env_id, config=config, render_mode=render_mode)
 
 
 class Occluder:
@@ -176,8 +177,9 @@ class Step:
 class PomdpEnv:
     """highway-env wrapped as the paper's POMDP; seeded for reproducibility."""
 
-    def __init__(self, env_cfg: EnvConfig, pomdp: PomdpConfig, seed: int):
-        self.env = make_highway(env_cfg)
+    def __init__(self, env_cfg: EnvConfig, pomdp: PomdpConfig, seed: int,
+                 render_mode: str | None = None):
+        self.env = make_highway(env_cfg, render_mode)
         self.seed = seed
         self._needs_seed = True
         rows = env_cfg.observed_vehicles

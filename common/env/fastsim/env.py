@@ -110,7 +110,8 @@ ACCELERATED = {HighwayEnv: FastHighwayEnv, HighwayEnvFast: FastHighwayEnvFast}
 COMPILED = {HighwayEnv: CompiledHighwayEnv, HighwayEnvFast: CompiledHighwayEnvFast}
 
 
-def make_env(env_id: str, config: dict[str, Any], compiled: bool = True) -> gym.Env:
+def make_env(env_id: str, config: dict[str, Any], compiled: bool = True,
+             render_mode: str | None = None) -> gym.Env:
     """gym.make(env_id, config=config) with the accelerated class: the same wrappers and spec.
     `compiled`: the compiled core's class where it can be used (else one warning line, once
     per process, and the numpy path)."""
@@ -119,4 +120,5 @@ def make_env(env_id: str, config: dict[str, Any], compiled: bool = True) -> gym.
     classes = COMPILED if compiled and compiled_core_usable() else ACCELERATED
     if upstream not in classes:
         raise ValueError(f"no accelerated version of {env_id} ({upstream.__name__})")
-    return gym.make(dataclasses.replace(spec, entry_point=classes[upstream]), config=config)
+    return gym.make(dataclasses.replace(spec, entry_point=classes[upstream]), config=config,
+                    render_mode=render_mode)
