@@ -51,15 +51,17 @@ $(STAMP): pyproject.toml constraints.txt
 	@touch $(STAMP)
 	@echo "installed into $(VENV)"
 
-# The import contracts of pyproject.toml (the layers of common/), then every test, on two
+# The import contracts of pyproject.toml (the layers of common/), ruff, then every test, on two
 # workers: the tests on the bus (tests/conftest.py, ON_THE_BUS) one at a time on one of them.
 test: install
 	$(VENV)/bin/lint-imports --no-cache --no-logo
+	$(VENV)/bin/ruff check --no-cache common services experiments bench tests mutants
 	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
 
 # The tests not marked slow (no real cluster, no long training), on two workers as above.
 test-fast: install
 	$(VENV)/bin/lint-imports --no-cache --no-logo
+	$(VENV)/bin/ruff check --no-cache common services experiments bench tests mutants
 	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not slow"
 
 # Inject each bug of mutants/catalogue.py into a scratch copy and check the fast tests catch it.

@@ -8,7 +8,8 @@
    (bench/update.py); `variants`: what per-row guidance adds to an update (scoring the
    minibatch) and GRU-SAC's update beside SAC's; `ensemble`: the ensemble's CPU per transition
    against its compute bound (bench/ensemble.py); `neighbour`: the compiled update's CPU time
-   with the other core idle, spinning or in sgemm (bench/neighbour.py); `checkpoint`: writing and reading a checkpoint of a 50K replay;
+   with the other core idle, spinning or in sgemm (bench/neighbour.py); `checkpoint`: writing
+   and reading a checkpoint of a 50K replay;
    `replay`: a minibatch out of a full 50K replay, whole-row store against column arrays
    (bench/replay.py);
 3. `throughput`, per env: the cost of an env step, an update and an ensemble step in isolation,
@@ -35,8 +36,19 @@ import platform
 import shutil
 import time
 
-from bench import (actor_path, checkpoint, costs, ensemble, evaluation, grid_rate, neighbour,
-                   replay, sim, throughput, update)
+from bench import (
+    actor_path,
+    checkpoint,
+    costs,
+    ensemble,
+    evaluation,
+    grid_rate,
+    neighbour,
+    replay,
+    sim,
+    throughput,
+    update,
+)
 from bench.throughput import OUT, Setting
 from common.config import UPDATE_MODES
 from common.run.procstat import usable_cpus

@@ -9,9 +9,9 @@ import argparse
 
 import numpy as np
 
+from common.config import preset
 from common.run import builder
 from common.run.acting import evaluate
-from common.config import preset
 
 
 class FixedPolicy:

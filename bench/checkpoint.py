@@ -9,9 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.run import builder
-from common.run import checkpoint
 from common.config import preset
+from common.run import builder, checkpoint
 
 
 def measure(rows: int = 50_000) -> dict[str, float]:

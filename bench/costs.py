@@ -13,14 +13,14 @@ import time
 import numpy as np
 import torch
 
-from common.run.acting import ActingPolicy, EnvLoop
-from common.run.builder import make_training_learner
-from common.config import RunConfig
 from common.algo.ensemble import DisagreementEnsemble
 from common.algo.gsac import to_tensors
-from common.algo.transitions import replay_columns
-from common.env.pomdp import PomdpEnv
 from common.algo.replay import ReplayBuffer
+from common.algo.transitions import replay_columns
+from common.config import RunConfig
+from common.env.pomdp import PomdpEnv
+from common.run.acting import ActingPolicy, EnvLoop
+from common.run.builder import make_training_learner
 
 
 def _seconds_each(fn, repeats: int) -> float:

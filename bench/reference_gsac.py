@@ -14,10 +14,10 @@ import torch
 from torch import nn
 
 from common.algo import losses
-from common.config import RunConfig
-from common.env.spec import dims
 from common.algo.gsac import Temperature
 from common.algo.networks import DistillationNet, SquashedGaussianActor, TwinCritic
+from common.config import RunConfig
+from common.env.spec import dims
 
 
 def out_of_place_relus(module: nn.Module) -> None:

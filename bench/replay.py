@@ -10,9 +10,9 @@ import time
 
 import numpy as np
 
-from common.run import builder
-from common.config import preset
 from common.algo.gsac import to_tensors
+from common.config import preset
+from common.run import builder
 
 EVICT_BYTES = 64 * 2**20  # more than this machine's caches
 

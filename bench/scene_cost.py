@@ -15,11 +15,11 @@ from pathlib import Path
 
 import torch
 
+from common.config import preset
 from common.run import builder
 from common.run.acting import ActingPolicy, evaluate
-from common.config import preset
-from common.telemetry.scene import scene_logger
 from common.telemetry.recorder import Telemetry
+from common.telemetry.scene import scene_logger
 
 
 def main(env_id: str = "highway-fast-v0", evals: int = 16) -> None:

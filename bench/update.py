@@ -42,14 +42,14 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
 
 from bench.reference_gsac import ReferenceGSACLearner
-from common.config import RunConfig, preset
+from common.algo import losses, manual_gsac
+from common.algo.ensemble import disagreement
 from common.algo.gru_sac import GRUSACLearner
 from common.algo.gsac import GSACLearner, to_tensors
-from common.algo.transitions import replay_columns
-from common.algo import losses, manual_gsac
-from common.algo.manual_gsac import ManualGradientGSACLearner
-from common.algo.ensemble import disagreement
 from common.algo.guidance import PerRowLambda
+from common.algo.manual_gsac import ManualGradientGSACLearner
+from common.algo.transitions import replay_columns
+from common.config import RunConfig, preset
 from common.run.builder import ensemble_modules
 
 OUT = Path("bench-results")

@@ -15,8 +15,22 @@ from experiments import paper
 from experiments.grids import CLAIMS_METHODS, GUIDED_CLAIMS, PAPER_SEEDS
 from experiments.runs import ACTIVE_MARGIN, Run
 from experiments.tables import (
-    Cell, Index, NA, NA_CELL, Table, activity_cell, compared, fmt, mean_last, num, percent,
-    score_cell, seed_stats, significant, stats_table)
+    NA,
+    NA_CELL,
+    Cell,
+    Index,
+    Table,
+    activity_cell,
+    compared,
+    fmt,
+    mean_last,
+    num,
+    percent,
+    score_cell,
+    seed_stats,
+    significant,
+    stats_table,
+)
 
 
 def ensemble_params(cfg: RunConfig) -> int:

@@ -39,8 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from common.run import policy_file, provenance
-from experiments.runs import (EVALS, META, ONSETS, TRACE, TRACE_COLUMNS, TRANSFER, UnreadableRun,
-                              load_run)
+from experiments.runs import EVALS, META, ONSETS, TRACE, TRACE_COLUMNS, TRANSFER, UnreadableRun, load_run
 
 MAX_POINTS = 2000
 

@@ -34,10 +34,25 @@ from experiments.grids import UNGUIDED
 from experiments.plots import plot_all
 from experiments.runs import Run, scan
 from experiments.tables import (
-    Index, Table, activity_table, cohorts_table, collapse_table, collision_table,
-    disagreement_table, driving_cell,
-    intervals_table, main_table, memory_table, multiseed_table, onsets_table, pairwise_table,
-    per_level_table, seeds_needed_table, spells_table, transfer_table)
+    Index,
+    Table,
+    activity_table,
+    cohorts_table,
+    collapse_table,
+    collision_table,
+    disagreement_table,
+    driving_cell,
+    intervals_table,
+    main_table,
+    memory_table,
+    multiseed_table,
+    onsets_table,
+    pairwise_table,
+    per_level_table,
+    seeds_needed_table,
+    spells_table,
+    transfer_table,
+)
 
 
 def tables_for(ix: Index) -> list[Table]:

@@ -28,12 +28,12 @@ import socket
 import subprocess
 import sys
 import time
-from fnmatch import fnmatchcase
 from dataclasses import dataclass, replace
+from fnmatch import fnmatchcase
 from pathlib import Path
 
-from common.run import rundir
 from common.config import UPDATE_MODES, config_differences
+from common.run import rundir
 from experiments.grids import GRIDS, RunSpec, grid
 
 CLUSTER_BASE_PORT = 7800
@@ -199,7 +199,8 @@ def sweep(name: str, specs: list[RunSpec], runs_dir: Path, jobs: int, mode: str,
                 ok = r.proc.returncode == 0 and is_complete(r.spec, runs_dir)
                 if not ok:
                     failed.append(r.spec.run_id)
-                status = "done " if ok else f"FAILED (code {r.proc.returncode}; see {runs_dir / r.spec.run_id / 'sweep.log'})"
+                log = runs_dir / r.spec.run_id / "sweep.log"
+                status = "done " if ok else f"FAILED (code {r.proc.returncode}; see {log})"
                 print(f"  {status} {r.spec.run_id} in {fmt_duration(time.monotonic() - r.started)}",
                       flush=True)
             now = time.monotonic()

@@ -4,8 +4,8 @@ driving, blind-spell, onset and memory tables."""
 
 from __future__ import annotations
 
-from collections import Counter, defaultdict
 import csv
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, NamedTuple
@@ -14,11 +14,18 @@ import numpy as np
 
 from common.config import POMDP_LEVELS
 from experiments import paper
-from experiments.grids import ALL_METHODS, CLAIMS_METHODS, PAPER_LEVELS, PAPER_SEEDS
 from experiments.collapse import SETTLED_SHARE, WINDOW
+from experiments.grids import ALL_METHODS, CLAIMS_METHODS, PAPER_LEVELS, PAPER_SEEDS
 from experiments.runs import ACTIVE_MARGIN, LAST_N, LambdaActivity, Run
 from experiments.stats import (
-    BOOTSTRAP_FROM, FAMILY_ALPHA, cell_stats, interval_text, pairwise, ranking_note, seeds_for_gap)
+    BOOTSTRAP_FROM,
+    FAMILY_ALPHA,
+    cell_stats,
+    interval_text,
+    pairwise,
+    ranking_note,
+    seeds_for_gap,
+)
 
 NA = "n/a"
 INTERVAL_NOTE = (f"Interval: the seeds' range below {BOOTSTRAP_FROM} seeds, the 95% percentile "

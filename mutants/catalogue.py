@@ -268,8 +268,10 @@ MUTANTS = [
             "if False:")),
     mutant("weights-skip-guiding", "an actor loads only the control actor's weights",
            SERVICE_TESTS,
-           ("common/bus/codec.py", '    for name, module in modules.items():\n        if module is not None:\n            prefix',
-            '    for name, module in modules.items():\n        if module is not None and name == "control":\n            prefix')),
+           ("common/bus/codec.py",
+            '    for name, module in modules.items():\n        if module is not None:\n            prefix',
+            '    for name, module in modules.items():\n'
+            '        if module is not None and name == "control":\n            prefix')),
     mutant("actor-adopts-older-weights", "an actor adopts any weights it receives", SERVICE_TESTS,
            (ACTOR, 'newer = [m for m in messages if m.scalars["policy_version"] > version]',
             "newer = list(messages)")),

@@ -13,19 +13,18 @@ from typing import Any, Callable
 
 import torch
 
-from common.run import builder, checkpoint
-from common.security import logins
-from common.run import rundir
 from common.algo.guidance import schedule_class
 from common.bus import codec, wire
-from services.schemas import value_bounds
-from common.run.acting import ActingPolicy
-from common.bus.session import DEFAULT_ENDPOINT, Node, open_session
-from common.run.cli import add_config_arguments, parse_config
-from common.config import ConfigError, RunConfig, config_differences, lookup
 from common.bus.keys import Keys
+from common.bus.session import DEFAULT_ENDPOINT, Node, open_session
+from common.config import ConfigError, RunConfig, config_differences, lookup
+from common.run import builder, checkpoint, rundir
+from common.run.acting import ActingPolicy
+from common.run.cli import add_config_arguments, parse_config
+from common.security import logins
 from common.telemetry.metrics import MetricsWriter
 from common.telemetry.recorder import Telemetry
+from services.schemas import value_bounds
 
 WAIT_NOTICE_S = 10.0  # how often a waiting service says what it waits for
 

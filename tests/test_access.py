@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from common.security.access import LAUNCHER
-from common.bus.session import REFUSED, client_config, open_session
 from common.bus.keys import Keys
+from common.bus.session import REFUSED, client_config, open_session
+from common.security.access import LAUNCHER
 from services.launcher.__main__ import router_command, service_commands
 from services.launcher.security import prepare
 from tests.conftest import ON_THE_BUS, settled, small_config

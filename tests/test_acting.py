@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from common.run.acting import ActingPolicy, EnvLoop, evaluate
-from common.run.builder import make_initial_policy
 from common.config import preset
 from common.env.pomdp import PomdpEnv
 from common.env.spec import dims
+from common.run.acting import ActingPolicy, EnvLoop, evaluate
+from common.run.builder import make_initial_policy
 
 
 class RecordingPolicy(ActingPolicy):

@@ -2,8 +2,8 @@
 
 import torch
 
-from common.run import builder
 from common.config import preset
+from common.run import builder
 
 
 def test_actor_env_seeds_stay_off_the_eval_scenarios_and_apart():

@@ -12,11 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.run import checkpoint
-from common.run import rundir
-from common.config import ConfigError
-from common.telemetry.metrics import read_metrics
 from common.algo.replay import ReplayBuffer
+from common.config import ConfigError
+from common.run import checkpoint, rundir
+from common.telemetry.metrics import read_metrics
 from services.serial.trainer import SerialTrainer
 from tests.conftest import small_config
 

@@ -5,7 +5,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import msgpack
@@ -13,10 +12,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from common.security.access import LAUNCHER
-from common.bus.session import client_config, open_session
 from common.bus.keys import Keys
+from common.bus.session import client_config, open_session
 from common.config import preset
+from common.security.access import LAUNCHER
 from common.telemetry.metrics import read_metrics
 from services.launcher import security
 from services.launcher.__main__ import pid_alive

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import zenoh
 
+from common.bus.keys import Keys
 from common.bus.session import client_config
 from common.config import preset
-from common.bus.keys import Keys
-from common.telemetry.metrics import read_metrics
 from common.security.access import LAUNCHER
+from common.telemetry.metrics import read_metrics
 from services.launcher import security
 from services.launcher.__main__ import router_command, service_commands, stop_processes
 from services.serial.trainer import SerialTrainer

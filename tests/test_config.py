@@ -1,13 +1,12 @@
+import argparse
 import json
 import subprocess
 import sys
 
 import pytest
 
-from common.run.cli import add_config_arguments, config_from_args
 from common.config import POMDP_LEVELS, PRESETS, ConfigError, RunConfig, from_dict, preset, set_field
-
-import argparse
+from common.run.cli import add_config_arguments, config_from_args
 
 
 def parse(argv):

@@ -7,9 +7,8 @@ import pytest
 import torch
 
 from common.algo import losses
-
-from common.config import preset
 from common.algo.ensemble import DisagreementEnsemble
+from common.config import preset
 from common.env.spec import dims
 
 

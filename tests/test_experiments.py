@@ -13,9 +13,9 @@ import pytest
 
 from common.config import preset, set_field
 from experiments.grids import GRIDS, grid
-from experiments.sweep import Running, stop
 from experiments.report import report
 from experiments.runs import load_runs
+from experiments.sweep import Running, stop
 
 
 def test_grids_hold_the_paper_protocol():
@@ -395,6 +395,7 @@ def test_a_sweep_pins_each_slot_and_skips_a_run_another_sweep_holds(tmp_path, mo
     """Slot k's run starts on cpus[k]; a queued run whose directory another process owns is
     neither started nor touched. The runs here are stand-ins that print their affinity."""
     import os
+
     import experiments.sweep as sweep_module
     from common.run import rundir
 
@@ -422,6 +423,7 @@ def test_a_sweep_pins_each_slot_and_skips_a_run_another_sweep_holds(tmp_path, mo
 def test_a_clusters_router_gets_a_port_nothing_else_holds(monkeypatch):
     """Two sweeps on one machine: the second's router does not take the first's port."""
     import socket
+
     import experiments.sweep as sweep_module
 
     with socket.socket() as taken:

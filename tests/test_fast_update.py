@@ -16,8 +16,8 @@ import torch
 
 from bench.reference_gsac import ReferenceGSACLearner
 from bench.update import fixed_batch
-from common.config import preset
 from common.algo.gsac import FusedAdam, GSACLearner, UpdateMetrics
+from common.config import preset
 
 UPDATES = 20
 MODULES = {"bagsac": ("critic", "critic_target", "control", "control_temp", "guiding",

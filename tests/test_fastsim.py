@@ -28,14 +28,17 @@ from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 
-from common.config import EnvConfig, preset
-from common.env.fastsim import collisions
-from common.env.fastsim import compiled
-from common.env.fastsim.compiled import CompiledRoad, core_status
-from common.env.fastsim.env import (CompiledHighwayEnv, CompiledHighwayEnvFast, FastHighwayEnv,
-                                    FastHighwayEnvFast)
-from common.env.fastsim.road import FastRoad
 from common.algo.networks import SquashedGaussianActor
+from common.config import EnvConfig, preset
+from common.env.fastsim import collisions, compiled
+from common.env.fastsim.compiled import CompiledRoad, core_status
+from common.env.fastsim.env import (
+    CompiledHighwayEnv,
+    CompiledHighwayEnvFast,
+    FastHighwayEnv,
+    FastHighwayEnvFast,
+)
+from common.env.fastsim.road import FastRoad
 from common.env.pomdp import PomdpEnv, Step, make_highway
 
 ENVS = ("highway-fast-v0", "highway-v0")

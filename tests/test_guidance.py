@@ -4,10 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from common.config import GuidanceConfig
-from common.algo.guidance import (AdaptiveLambda, LinearDecay, PerRowLambda, ThresholdLambda,
-                                  make_schedule)
+from common.algo.guidance import AdaptiveLambda, LinearDecay, PerRowLambda, ThresholdLambda, make_schedule
 from common.algo.losses import disagreement
+from common.config import GuidanceConfig
 
 
 def test_eq4_on_a_three_member_toy_ensemble():

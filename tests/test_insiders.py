@@ -20,9 +20,9 @@ from common.bus.keys import Keys
 from common.bus.session import open_session
 from common.config import from_dict, preset
 from common.security.access import LAUNCHER
-from services.schemas import schemas_without_weights
 from services.launcher import security
 from services.learner.service import lambda_ahead, lambda_too_old
+from services.schemas import schemas_without_weights
 from tests.conftest import ON_THE_BUS, drops_of_receivers, settled
 
 pytestmark = ON_THE_BUS

@@ -14,13 +14,20 @@ import pytest
 import torch
 
 from bench.update import fixed_batch
-from common.run.builder import make_learner
-from common.config import ConfigError, preset
 from common.algo.gsac import FusedAdam, GSACLearner
-from common.algo.manual_gsac import (CriticPass, ManualGradientGSACLearner, Sample,
-                                adam_in_torch_ops, linears, mlp_backward, mlp_forward)
+from common.algo.manual_gsac import (
+    CriticPass,
+    ManualGradientGSACLearner,
+    Sample,
+    adam_in_torch_ops,
+    linears,
+    mlp_backward,
+    mlp_forward,
+)
 from common.algo.networks import SquashedGaussianActor
+from common.config import ConfigError, preset
 from common.env.spec import dims
+from common.run.builder import make_learner
 from tests.test_fast_update import MODULES
 
 UPDATES = 20

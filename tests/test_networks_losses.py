@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from common.algo import losses
-from common.config import preset
 from common.algo.gsac import GSACLearner, to_tensors
-from common.algo.transitions import replay_columns
 from common.algo.networks import BatchedEnsemble, SquashedGaussianActor, mlp
+from common.algo.transitions import replay_columns
+from common.config import preset
 
 
 def test_batched_ensemble_equals_a_loop_of_member_mlps():

@@ -13,8 +13,15 @@ from dataclasses import dataclass
 import pytest
 
 from common.config import ConfigError, preset
-from services.launcher.placement import (LEARNER_ALONE, SHARED, AdaptivePlacement, Placer,
-                                        cpu_sets, decision_line, set_affinity)
+from services.launcher.placement import (
+    LEARNER_ALONE,
+    SHARED,
+    AdaptivePlacement,
+    Placer,
+    cpu_sets,
+    decision_line,
+    set_affinity,
+)
 
 
 @dataclass

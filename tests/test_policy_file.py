@@ -8,7 +8,8 @@ import torch
 
 from common.run import policy_file
 from common.telemetry.metrics import read_metrics
-from experiments.evaluate import main as evaluate_main, wilson
+from experiments.evaluate import main as evaluate_main
+from experiments.evaluate import wilson
 from services.serial.trainer import SerialTrainer
 from tests.conftest import small_config
 
@@ -73,7 +74,8 @@ def test_wilson_interval_of_a_proportion():
 def test_a_policy_scored_at_every_level_fills_the_reports_transfer_table(tmp_path, capsys):
     from experiments.export import export_run
     from experiments.report import report
-    from experiments.transfer import FILENAME, main as transfer_main
+    from experiments.transfer import FILENAME
+    from experiments.transfer import main as transfer_main
 
     cfg, run_dir = finished_run(tmp_path / "runs", method="sac", steps=300)
     (tmp_path / "runs" / "no-policy").mkdir()

@@ -10,7 +10,8 @@ import pytest
 from matplotlib.image import imread
 
 from experiments import paper
-from experiments.export import MAX_POINTS, Refused, export_run, main as export_main
+from experiments.export import MAX_POINTS, Refused, export_run
+from experiments.export import main as export_main
 from experiments.report import report
 from experiments.runs import TRACE_COLUMNS, load_run
 from tests.test_experiments import write_run
@@ -225,8 +226,8 @@ def test_plots_leave_out_panels_without_data(tmp_path):
 
 def test_every_plot_has_titles_units_and_a_legend_off_the_data(tmp_path):
     from experiments.plots import figure, learning_curves, trace_series
-    from experiments.tables import Index
     from experiments.runs import scan
+    from experiments.tables import Index
     write_run(tmp_path, "bagsac", "mild", 42, [10.0, 20.0, 30.0], lambdas=[0.5, 0.3, 0.1])
     write_run(tmp_path, "sac", "mild", 42, [5.0, 15.0, 25.0])
     ix = Index(scan(tmp_path))

@@ -3,11 +3,11 @@
 import numpy as np
 from rerun.chunk import RrdReader
 
+from common.env.pomdp import in_metres
 from common.run import builder
 from common.run.acting import ActingPolicy, evaluate
-from common.env.pomdp import in_metres
-from common.telemetry.scene import scene_logger
 from common.telemetry.recorder import Telemetry, eval_entities
+from common.telemetry.scene import scene_logger
 from tests.conftest import small_config
 
 

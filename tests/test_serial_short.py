@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.telemetry.metrics import read_metrics
 from common.algo.rate import UpdateRatio
+from common.telemetry.metrics import read_metrics
 from services.serial.trainer import SerialTrainer
 from tests.conftest import small_config
 

@@ -9,22 +9,35 @@ import pytest
 import torch
 
 from bench.update import fixed_batch
-from common.run import builder
-from common.bus import wire
-from common.run.acting import ActingPolicy, EvalResult
-from common.config import GuidanceConfig, preset
 from common.algo.guidance import AdaptiveLambda
 from common.algo.rate import UpdateRatio
+from common.bus import codec, wire
+from common.config import GuidanceConfig, preset
 from common.env.spec import dims
-from common.bus import codec
-from services.context import load_policy_weights, run_schemas
-from services.schemas import schemas_without_weights
+from common.run import builder
+from common.run.acting import ActingPolicy, EvalResult
 from services.actor.service import ahead_of_learner, eval_message, newest_weights
-from services.ensemble.service import (LOST_AFTER_S, RESEND_EVERY_S, lost_rows, missed_rows,
-                                       resend_due, rewind, score_rows)
-from services.learner.service import (FINAL_EVAL_TIMEOUT_S, insert_room, lambda_too_old,
-                                      policy_lag, placement_waits, run_over, take_rows,
-                                      wait_reason)
+from services.context import load_policy_weights, run_schemas
+from services.ensemble.service import (
+    LOST_AFTER_S,
+    RESEND_EVERY_S,
+    lost_rows,
+    missed_rows,
+    resend_due,
+    rewind,
+    score_rows,
+)
+from services.learner.service import (
+    FINAL_EVAL_TIMEOUT_S,
+    insert_room,
+    lambda_too_old,
+    placement_waits,
+    policy_lag,
+    run_over,
+    take_rows,
+    wait_reason,
+)
+from services.schemas import schemas_without_weights
 
 
 def rows(start, n):

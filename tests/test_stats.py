@@ -3,8 +3,16 @@
 import numpy as np
 import pytest
 
-from experiments.stats import (CellStats, cell_stats, holm, interval_text, pairwise,
-                               probability_of_improvement, ranking_note, seeds_for_gap)
+from experiments.stats import (
+    CellStats,
+    cell_stats,
+    holm,
+    interval_text,
+    pairwise,
+    probability_of_improvement,
+    ranking_note,
+    seeds_for_gap,
+)
 
 
 def test_mean_cv_worst_and_iqm_of_five_seeds():

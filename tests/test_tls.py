@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from common.security import logins
-from common.bus.session import client_config
 from common.bus.keys import Keys
+from common.bus.session import client_config
+from common.security import logins
 from common.security.pki import main as make_certs
 from tests.conftest import ON_THE_BUS, settled
 

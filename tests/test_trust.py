@@ -10,15 +10,22 @@ import numpy as np
 import pytest
 import zenoh
 
-from common.bus import wire
 from common.algo.guidance import schedule_class
-from common.env.limits import reward_range
-from common.bus.session import LOG_BURST, MAX_DROP_BUCKETS, OTHER_KEYS, UNKNOWN_SENDER, DropLog, Node, \
-    client_config
-from common.config import preset
+from common.bus import wire
 from common.bus.bounds import actor_share
 from common.bus.intake import Intake
 from common.bus.keys import Keys
+from common.bus.session import (
+    LOG_BURST,
+    MAX_DROP_BUCKETS,
+    OTHER_KEYS,
+    UNKNOWN_SENDER,
+    DropLog,
+    Node,
+    client_config,
+)
+from common.config import preset
+from common.env.limits import reward_range
 from services.context import run_schemas
 from tests.conftest import ON_THE_BUS, settled
 

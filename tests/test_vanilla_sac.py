@@ -7,11 +7,11 @@ it acts and learns exactly as on the clean env; a guided method does not.
 import numpy as np
 import torch
 
-from common.run.acting import ActingPolicy, EnvLoop
-from common.config import EnvConfig, preset
 from common.algo.gsac import GSACLearner, to_tensors
 from common.algo.transitions import replay_columns
+from common.config import EnvConfig, preset
 from common.env.pomdp import PomdpEnv
+from common.run.acting import ActingPolicy, EnvLoop
 
 
 class GarbageStateEnv(PomdpEnv):

@@ -6,10 +6,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from common.bus import wire
+from common.bus import codec, wire
 from common.bus.session import DropLog
 from common.config import preset
-from common.bus import codec
 from common.run.acting import ActingPolicy
 from services.context import run_schemas
 from services.schemas import schemas_without_weights

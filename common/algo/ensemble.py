@@ -12,11 +12,11 @@ import numpy as np
 import torch
 
 from common.algo import losses
+from common.algo.networks import BatchedEnsemble
+from common.algo.optim import FusedAdam
+from common.algo.replay import ReplayBuffer
 from common.config import RunConfig
 from common.env.spec import dims
-from common.algo.optim import FusedAdam
-from common.algo.networks import BatchedEnsemble
-from common.algo.replay import ReplayBuffer
 
 
 def forward_models(cfg: RunConfig, seed: int) -> BatchedEnsemble:

@@ -22,11 +22,10 @@ import torch
 from torch import nn
 
 from common.algo import losses
-from common.config import RunConfig
-from common.algo.optim import FusedAdam
-from common.env.spec import dims
 from common.algo.networks import DistillationNet, SquashedGaussianActor, TwinCritic
-
+from common.algo.optim import FusedAdam
+from common.config import RunConfig
+from common.env.spec import dims
 
 Batch = dict[str, torch.Tensor]
 

@@ -30,12 +30,12 @@ import torch
 from torch import nn
 
 from common.algo import losses
-from common.config import ConfigError, RunConfig
 from common.algo.gsac import METRICS, Batch, GSACLearner, UpdateMetrics
-from common.algo.optim import FusedAdam
-from common.algo.transitions import replay_columns
 from common.algo.guidance import schedule_class
 from common.algo.networks import LOG_STD_MAX, LOG_STD_MIN, SquashedGaussianActor, TwinCritic
+from common.algo.optim import FusedAdam
+from common.algo.transitions import replay_columns
+from common.config import ConfigError, RunConfig
 
 Layers = list[nn.Linear]
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from common.config import RunConfig
 from common.env.spec import Dims, dims
 
-
 # which runs carry a column
 CARRIERS: dict[str, Callable[[RunConfig], bool]] = {
     "every": lambda cfg: True,

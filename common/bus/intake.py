@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 
 from common.bus.bounds import actor_share
-from common.config import RunConfig
 from common.bus.wire import Message, WireError
+from common.config import RunConfig
 
 
 def actor_names(cfg: RunConfig) -> set[str]:

@@ -19,7 +19,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from common.algo.transitions import columns as transition_columns, row_shape
+from common.algo.transitions import columns as transition_columns
+from common.algo.transitions import row_shape
 from common.bus.bounds import COUNT, ValueBounds, actor_share
 from common.config import RunConfig
 from common.env.spec import dims

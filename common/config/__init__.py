@@ -6,14 +6,36 @@ the env or the schedules know (the installed simulator, the schedule names) is c
 they live, at start-up (common.run.cli).
 """
 
-from common.config.fields import (PROCESS_LOCAL_FIELDS, config_differences, field_table,
-                                  from_dict, from_saved, lookup, set_field, update_from_dict)
+from common.config.fields import (
+                                  PROCESS_LOCAL_FIELDS,
+                                  config_differences,
+                                  field_table,
+                                  from_dict,
+                                  from_saved,
+                                  lookup,
+                                  set_field,
+                                  update_from_dict,
+)
 from common.config.presets import PRESETS, apply_level, env_short, preset
-from common.config.schema import (ENSEMBLE_TARGETS, ENV_IDS, OCCLUSION_MODES, PLACEMENTS,
-                                  POMDP_LEVELS, STRAIGHT_ENV_IDS, UPDATE_MODES, ClusterConfig,
+from common.config.schema import (
+                                  ENSEMBLE_TARGETS,
+                                  ENV_IDS,
+                                  OCCLUSION_MODES,
+                                  PLACEMENTS,
+                                  POMDP_LEVELS,
+                                  STRAIGHT_ENV_IDS,
+                                  UPDATE_MODES,
+                                  ClusterConfig,
                                   ConfigError,
-                                  EnsembleConfig, EnvConfig, GuidanceConfig, PomdpConfig,
-                                  RecurrentConfig, RunConfig, SACConfig, TrainConfig)
+                                  EnsembleConfig,
+                                  EnvConfig,
+                                  GuidanceConfig,
+                                  PomdpConfig,
+                                  RecurrentConfig,
+                                  RunConfig,
+                                  SACConfig,
+                                  TrainConfig,
+)
 
 __all__ = ["PROCESS_LOCAL_FIELDS", "config_differences", "field_table", "from_dict", "from_saved", "lookup",
            "set_field", "update_from_dict", "PRESETS", "apply_level", "env_short", "preset",

@@ -5,9 +5,17 @@ from __future__ import annotations
 import math
 
 from common.config import presets
-from common.config.schema import (ENSEMBLE_TARGETS, ENV_IDS, OCCLUSION_MODES, PLACEMENTS,
-                                  POMDP_LEVELS, STRAIGHT_ENV_IDS, UPDATE_MODES, ConfigError,
-                                  RunConfig)
+from common.config.schema import (
+    ENSEMBLE_TARGETS,
+    ENV_IDS,
+    OCCLUSION_MODES,
+    PLACEMENTS,
+    POMDP_LEVELS,
+    STRAIGHT_ENV_IDS,
+    UPDATE_MODES,
+    ConfigError,
+    RunConfig,
+)
 
 
 def _require(ok: bool, path: str, message: str) -> None:

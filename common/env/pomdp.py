@@ -15,10 +15,10 @@ import gymnasium as gym
 import highway_env  # noqa: F401  (registers the highway-* ids)
 import numpy as np
 
-from common.env import fastsim
 from common.config import EnvConfig, PomdpConfig
-from common.env.spec import KINEMATIC_FEATURES, check_installed
+from common.env import fastsim
 from common.env.sight import hidden_by_nearer
+from common.env.spec import KINEMATIC_FEATURES, check_installed
 from common.env.spells import SpellSchedule
 
 

@@ -15,11 +15,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.config import RunConfig
-from common.env.spec import ACTION_DIM, dims
 from common.algo.gru_sac import RecurrentActor
 from common.algo.networks import SquashedGaussianActor
+from common.config import RunConfig
 from common.env.pomdp import PomdpEnv, Step
+from common.env.spec import ACTION_DIM, dims
 
 
 class EpisodeRecorder(Protocol):

@@ -19,18 +19,19 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.run.acting import ActingPolicy
-from common.run.onsets import OnsetProfile
-from common.config import RunConfig
 from common.algo.ensemble import DisagreementEnsemble, forward_models
-from common.algo.gsac import GSACLearner
 from common.algo.gru_sac import GRUSACLearner
+from common.algo.gsac import GSACLearner
+from common.algo.guidance import Schedule
+from common.algo.guidance import make_schedule as schedule_from_config
+from common.algo.manual_gsac import ManualGradientGSACLearner
+from common.algo.replay import ReplayBuffer
 from common.algo.sequence_replay import SequenceReplay
 from common.algo.transitions import replay_columns
-from common.algo.guidance import Schedule, make_schedule as schedule_from_config
-from common.algo.manual_gsac import ManualGradientGSACLearner
+from common.config import RunConfig
 from common.env.pomdp import PomdpEnv
-from common.algo.replay import ReplayBuffer
+from common.run.acting import ActingPolicy
+from common.run.onsets import OnsetProfile
 
 EVAL_OFFSET = 10_000
 ENSEMBLE_OFFSET = 2

@@ -13,8 +13,19 @@ import sys
 import time
 from pathlib import Path
 
-from common.config import POMDP_LEVELS, PRESETS, ConfigError, RunConfig, apply_level, \
-    STRAIGHT_ENV_IDS, env_short, field_table, preset, set_field, update_from_dict
+from common.config import (
+    POMDP_LEVELS,
+    PRESETS,
+    STRAIGHT_ENV_IDS,
+    ConfigError,
+    RunConfig,
+    apply_level,
+    env_short,
+    field_table,
+    preset,
+    set_field,
+    update_from_dict,
+)
 from common.run.checks import check_run
 
 

@@ -47,7 +47,8 @@ class RunSummary:
     wall_seconds: float | None = _doc("seconds from start to the end of the run")
     train_seconds: float | None = _doc("seconds spent training (serial: wall less evaluation; "
                                        "cluster: from the first transition in to the last update)")
-    eval_seconds: float | None = _doc("seconds spent evaluating (the eval actor's, concurrent with training in a cluster)")
+    eval_seconds: float | None = _doc("seconds spent evaluating (the eval actor's, concurrent with "
+                                      "training in a cluster)")
     last_eval_return: float | None = _doc("mean return of the last evaluation")
     calibration: dict | None = _doc("the schedule's learned references (u_lo, u_hi or tau; serial)")
     policy_lag: float | None = _doc("mean updates between the policy that acted and the learner's (cluster)")

@@ -13,8 +13,8 @@ from __future__ import annotations
 from collections import defaultdict
 from typing import Any
 
-from common.config import RunConfig
 from common.bus.keys import Keys
+from common.config import RunConfig
 
 LAUNCHER = "cluster"  # the launcher's own session: progress line, status, the final stop
 

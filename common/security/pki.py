@@ -15,10 +15,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from common.security.access import access_control, principals
-from common.config import preset
-from common.security.logins import write_private
 from common.bus.keys import Keys
+from common.config import preset
+from common.security.access import access_control, principals
+from common.security.logins import write_private
 
 TLS = "transport/link/tls"
 DAYS = "365"

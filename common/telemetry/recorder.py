@@ -25,8 +25,8 @@ from urllib.parse import urlsplit
 import rerun as rr
 
 from common.algo.guidance import schedule_class
-from common.telemetry import blueprint as layout
 from common.config import RunConfig
+from common.telemetry import blueprint as layout
 
 APPLICATION_ID = "bagsac"
 TIMELINE = layout.TIMELINE

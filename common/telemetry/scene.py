@@ -14,10 +14,10 @@ from __future__ import annotations
 import numpy as np
 import rerun as rr
 
-from common.telemetry import blueprint as layout
 from common.config import STRAIGHT_ENV_IDS, RunConfig
-from common.env.spec import KINEMATIC_FEATURES
 from common.env.pomdp import PomdpEnv, Step, in_metres
+from common.env.spec import KINEMATIC_FEATURES
+from common.telemetry import blueprint as layout
 from common.telemetry.recorder import Telemetry
 
 WINDOW_M = (-60.0, 140.0)  # the x range drawn, relative to the ego

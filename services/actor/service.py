@@ -17,16 +17,16 @@ from typing import Any
 
 import numpy as np
 
-from common.run import builder
-from common.run.acting import EnvLoop, EvalResult, evaluate
+from common.algo.rate import UpdateRatio
 from common.bus.bounds import actor_share
 from common.bus.session import AliveSet
+from common.bus.wire import Message
+from common.run import builder
+from common.run.acting import EnvLoop, EvalResult, evaluate
 from common.run.priority import lower_priority
-from common.algo.rate import UpdateRatio
+from common.telemetry.recorder import eval_entities
 from common.telemetry.scene import scene_logger
 from services.context import WAIT_NOTICE_S, ServiceContext, load_policy_weights
-from common.telemetry.recorder import eval_entities
-from common.bus.wire import Message
 
 
 def ahead_of_learner(rate: UpdateRatio, progress: dict[str, Any], sent: int, name: str,

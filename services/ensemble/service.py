@@ -19,14 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from common.run import builder
-from common.run import checkpoint
 from common.algo.guidance import Schedule
 from common.bus import codec
 from common.bus.intake import Intake, actor_names, version_slack
-from services.context import WAIT_NOTICE_S, ServiceContext
-from common.telemetry.recorder import guidance_entities
 from common.bus.wire import Message, WireError
+from common.run import builder, checkpoint
+from common.telemetry.recorder import guidance_entities
+from services.context import WAIT_NOTICE_S, ServiceContext
 
 
 def score_rows(u_batch: np.ndarray, env_step: int, total_steps: int, warmup_origin: int,

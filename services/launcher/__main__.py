@@ -21,23 +21,21 @@ from typing import Any
 
 import zenoh
 
-from common.run import procstat
-from common.run import provenance
-from common.run import rundir
-from common.run import summary as run_summary
-from common.run.summary import RunSummary
 from common.bus import wire
-from services.schemas import schemas_without_weights
-from common.security.access import LAUNCHER
-from common.bus.session import REFUSED, AliveSet, client_config, open_session
-from common.run.cli import add_config_arguments, parse_config
-from common.config import ConfigError, RunConfig, from_dict
 from common.bus.keys import Keys
+from common.bus.session import REFUSED, AliveSet, client_config, open_session
+from common.config import ConfigError, RunConfig, from_dict
+from common.run import procstat, provenance, rundir
+from common.run import summary as run_summary
+from common.run.cli import add_config_arguments, parse_config
 from common.run.procstat import CpuWindow
+from common.run.summary import RunSummary
+from common.security.access import LAUNCHER
 from services.launcher import security
 from services.launcher.placement import AdaptivePlacement, Placer
 from services.launcher.security import BusSecurity
 from services.launcher.supervisor import Supervisor, wait_all
+from services.schemas import schemas_without_weights
 
 CURRENT = ".current"  # runs/.current holds the id of the newest cluster run
 STOP_GRACE_S = 20.0

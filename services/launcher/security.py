@@ -8,10 +8,10 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.bus.keys import Keys
+from common.config import RunConfig
 from common.security import logins
 from common.security.access import access_control, principals
-from common.config import RunConfig
-from common.bus.keys import Keys
 
 SECRETS = "secrets"
 

@@ -26,23 +26,20 @@ from typing import Any
 import numpy as np
 import torch
 
-from common.run import builder
-from common.run import checkpoint
-from common.run import policy_file
-from common.run.summary import UNSET, RunSummary
-from common.run.throughput import Throughput
-from common.run.acting import ActingPolicy
-from common.bus.session import AliveSet
-from common.config import ConfigError, RunConfig
-from common.run.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
 from common.algo.ensemble import disagreement
 from common.algo.gsac import to_tensors
-from common.bus.intake import Intake, actor_names, check_versions, rows_in_flight
 from common.algo.rate import UpdateRatio
-from common.bus import codec
-from services.context import WAIT_NOTICE_S, ServiceContext
+from common.bus import codec, wire
+from common.bus.intake import Intake, actor_names, check_versions, rows_in_flight
+from common.bus.session import AliveSet
+from common.config import ConfigError, RunConfig
+from common.run import builder, checkpoint, policy_file
+from common.run.acting import ActingPolicy
+from common.run.faults import RunFailed, Watchdog, check_finite_losses, check_finite_weights
+from common.run.summary import UNSET, RunSummary
+from common.run.throughput import Throughput
 from common.telemetry.recorder import update_entities
-from common.bus import wire
+from services.context import WAIT_NOTICE_S, ServiceContext
 
 UPDATES_PER_POLL = 4
 IDLE_SLEEP_S = 0.002

@@ -6,8 +6,8 @@ import argparse
 import json
 import sys
 
-from common.run.cli import add_config_arguments, parse_config
 from common.config import ConfigError
+from common.run.cli import add_config_arguments, parse_config
 from services.serial.trainer import SerialTrainer
 
 

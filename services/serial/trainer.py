@@ -8,29 +8,24 @@ lambda_t, update the GSAC networks `updates_per_step` times, update the ensemble
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
 from collections.abc import Mapping
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
 import torch
 
-from common.run import builder
-from common.run import checkpoint
-from common.run import policy_file
-from common.run import provenance
+from common.algo.gsac import to_tensors
+from common.algo.rate import UpdateRatio
+from common.config import RunConfig
+from common.run import builder, checkpoint, policy_file, provenance, rundir
+from common.run.acting import ActingPolicy, EnvLoop, EpisodeStats, EvalResult, evaluate
+from common.run.faults import RunFailed, check_finite_losses
 from common.run.summary import RunSummary
 from common.run.throughput import Throughput
-from common.run import rundir
-from common.run.acting import ActingPolicy, EnvLoop, EpisodeStats, EvalResult, evaluate
-from common.config import RunConfig
-from common.run.faults import RunFailed, check_finite_losses
-from common.algo.gsac import to_tensors
 from common.telemetry.metrics import MetricsWriter
-from common.algo.rate import UpdateRatio
-from common.telemetry.scene import scene_logger
 from common.telemetry.recorder import Telemetry, eval_entities, guidance_entities, update_entities
-
+from common.telemetry.scene import scene_logger
 
 # What a serial checkpoint holds, besides what _checkpoint derives
 CHECKPOINTED = checkpoint.Declared(components=("learner", "replay", "ensemble", "schedule", "loop",

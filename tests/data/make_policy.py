@@ -13,8 +13,8 @@ import tempfile
 from pathlib import Path
 
 import torch
-from common.env.spec import dims
 
+from common.env.spec import dims
 from services.serial.trainer import SerialTrainer
 from tests.conftest import small_config
 
