@@ -4,11 +4,13 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-METHOD ?= bagsac
-LEVEL ?= moderate
-ENV ?= highway-fast-v0
-SEED ?= 42
-STEPS ?= 6000
+# Unset, each takes the programs' own default (common/run/cli.py, DEFAULT_RUN: bagsac,
+# moderate, highway-fast-v0, seed 42, 6,000 steps), the same for make and python -m.
+METHOD ?=
+LEVEL ?=
+ENV ?=
+SEED ?=
+STEPS ?=
 ACTORS ?= 2
 ARGS ?=
 RUN ?= $(shell cat runs/.current 2>/dev/null)
@@ -16,8 +18,9 @@ RESUME ?=
 # `make up RESUME=<run id>` / `make train RESUME=<run id>` continue that run from its checkpoint;
 # with STEPS= given as well, a finished serial run is extended to that many steps
 START_FLAGS = $(if $(RESUME),--config runs/$(RESUME)/config.json --resume \
-	$(if $(filter command line,$(origin STEPS)),--steps $(STEPS)),$(RUN_FLAGS))
-RUN_FLAGS = --method $(METHOD) --level $(LEVEL) --env $(ENV) --seed $(SEED) --steps $(STEPS) \
+	$(if $(STEPS),--steps $(STEPS)),$(RUN_FLAGS))
+RUN_FLAGS = $(if $(METHOD),--method $(METHOD)) $(if $(LEVEL),--level $(LEVEL)) \
+	$(if $(ENV),--env $(ENV)) $(if $(SEED),--seed $(SEED)) $(if $(STEPS),--steps $(STEPS)) \
 	$(if $(UPDATE),--set sac.update=$(UPDATE))
 # UPDATE=compiled: the learner's update through torch.compile (sac.update; default manual)
 UPDATE ?=

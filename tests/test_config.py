@@ -125,3 +125,21 @@ def test_the_blackout_level_is_mild_clear_spells_with_blind_ones():
     assert cfg.pomdp.occlusion_mode == "blackout" and cfg.run_id.startswith("linear-blackout-")
     assert (cfg.pomdp.sigma, cfg.pomdp.p_occlude) == POMDP_LEVELS["mild"]
     assert cfg.pomdp.max_sigma == cfg.pomdp.blind_noise_std == 0.10
+
+
+def test_every_program_shares_one_default_run_and_prints_or_lists_its_config(capsys):
+    from common.run.cli import DEFAULT_RUN
+    from services.serial.__main__ import main as serial_main
+
+    with pytest.raises(SystemExit) as done:
+        serial_main(["--print-config", "--set", "guidance.lambda_max=0.3"])
+    assert done.value.code == 0
+    cfg = json.loads(capsys.readouterr().out)
+    assert (cfg["method"], cfg["pomdp"]["level"], cfg["env"]["env_id"], cfg["train"]["seed"],
+            cfg["train"]["total_steps"]) == tuple(DEFAULT_RUN.values())
+    assert cfg["guidance"]["lambda_max"] == 0.3
+    with pytest.raises(SystemExit):
+        serial_main(["--list-fields", "--level", "severe"])
+    fields = {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()}
+    assert fields["pomdp.level"] == ["str", '"severe"'] and fields["sac.gamma"] == ["float", "0.99"]
+    assert fields["ensemble.train_start"] == ["int", "0"]

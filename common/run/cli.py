@@ -29,13 +29,20 @@ from common.config import (
 from common.run.checks import check_run
 
 
+# A run of a few minutes, the default of every program and of `make up` / `make train`; the
+# paper's protocol is --env highway-v0 --steps 50000 (and the level and seed of the table)
+DEFAULT_RUN = {"method": "bagsac", "level": "moderate", "env_id": "highway-fast-v0", "seed": 42,
+               "steps": 6_000}
+
+
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags every program uses to pick its RunConfig."""
-    parser.add_argument("--method", choices=list(PRESETS), help="method preset (default bagsac)")
-    parser.add_argument("--level", choices=list(POMDP_LEVELS), help="POMDP level (default mild)")
-    parser.add_argument("--env", dest="env_id", help="highway-v0 or highway-fast-v0")
-    parser.add_argument("--seed", type=int)
-    parser.add_argument("--steps", type=int, help="total env steps (default 50000)")
+    d = DEFAULT_RUN
+    parser.add_argument("--method", choices=list(PRESETS), help=f"method preset (default {d['method']})")
+    parser.add_argument("--level", choices=list(POMDP_LEVELS), help=f"POMDP level (default {d['level']})")
+    parser.add_argument("--env", dest="env_id", help=f"highway-env scenario (default {d['env_id']})")
+    parser.add_argument("--seed", type=int, help=f"default {d['seed']}")
+    parser.add_argument("--steps", type=int, help=f"total env steps (default {d['steps']})")
     parser.add_argument("--config", type=Path, help="a saved config.json to start from")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="FIELD=VALUE", help="override any field, e.g. guidance.lambda_max=0.3")
@@ -59,7 +66,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
             raise ConfigError(f"method: --method {args.method} disagrees with {args.config} "
                               f"({cfg.method})")
     else:
-        cfg = preset(args.method or "bagsac")
+        d = DEFAULT_RUN
+        cfg = preset(args.method or d["method"], d["level"], d["env_id"], d["seed"], d["steps"])
     if args.level is not None:
         apply_level(cfg, args.level)
     for flag, dotted in (("env_id", "env.env_id"),
