@@ -34,7 +34,7 @@ GRID ?= smoke
 JOBS ?= 1
 RESULTS ?=
 
-.PHONY: install test test-fast mutants up down status view train experiment report export eval transfer bench bench-peer bench-highway-1.8.2 certs clean
+.PHONY: install test test-fast mutants up down status view train experiment report export eval transfer slurm bench bench-peer bench-highway-1.8.2 certs clean
 
 # Idempotent and silent once installed; reinstalls when pyproject.toml changes, and rebuilds
 # the compiled simulator when its source changes (where it cannot be built, one line says why).
@@ -97,6 +97,12 @@ train: install
 # `make experiment GRID=main JOBS=2`; `ARGS="--mode cluster"` runs each on the cluster.
 experiment: install
 	$(PY) -m experiments.sweep $(GRID) --jobs $(JOBS) $(ARGS)
+
+# A grid as a Slurm array job of TASKS tasks, each sweeping its shard (experiments/slurm.py);
+# deploy/slurm/check.sh checks the path against a single-node Slurm on this machine.
+TASKS ?= 4
+slurm: install
+	$(PY) -m experiments.slurm $(GRID) --tasks $(TASKS) --submit $(ARGS)
 
 # The paper's tables (Markdown + CSV) and plots (PNG), ours beside the paper's numbers, from
 # everything under runs/, or from compact results with `make report RESULTS=results`.
