@@ -147,3 +147,31 @@ def test_a_run_saved_by_older_code_resumes_but_a_changed_value_is_refused(tmp_pa
     (run_dir / "config.json").write_text(json.dumps(saved))
     with pytest.raises(ConfigError, match="^sac.gamma: differs"):
         rundir.prepare(run_dir, cfg, resume=True, process="serial")
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage"])
+def test_a_damaged_checkpoint_on_resume_is_one_line_and_changes_nothing(tmp_path, damage):
+    import hashlib
+
+    cfg = small_config("sac", tmp_path, steps=250)
+    cfg.train.checkpoint_every = 200
+    SerialTrainer(cfg, quiet=True).run()
+    run_dir = tmp_path / cfg.run_id
+    (run_dir / "summary.json").unlink()  # as if stopped after a checkpoint
+    path = rundir.checkpoint_path(run_dir, "serial")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2] if damage == "truncated" else b"\x00garbage" * 64)
+
+    def files() -> dict[str, str]:
+        return {str(p.relative_to(run_dir)): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(run_dir.rglob("*")) if p.is_file() and p.suffix != ".lock"}
+
+    before = files()
+    argv = [sys.executable, "-m", "services.serial", "--config", str(run_dir / "config.json"),
+            "--resume", "--quiet"]
+    for _ in range(2):  # the first refusal left the run unowned: the second is refused alike
+        done = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and done.stdout == "" and len(lines) == 1, done.stderr
+        assert lines[0].startswith(f"resume error: {path}: not a readable checkpoint")
+    assert files() == before

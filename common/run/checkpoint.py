@@ -45,9 +45,23 @@ def save(path: Path, state: dict[str, Any]) -> float:
     return time.perf_counter() - start
 
 
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be read back; the message names the file and why."""
+
+
 def load(path: Path) -> dict[str, Any]:
-    """Read a checkpoint written by `save` (tensors and plain values only)."""
-    return torch.load(Path(path), weights_only=True)
+    """Read a checkpoint written by `save` (tensors and plain values only); CheckpointError
+    naming the file when it is missing, truncated or not a checkpoint."""
+    try:
+        state = torch.load(Path(path), weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no such checkpoint") from None
+    except Exception as exc:  # torch's unpickler and zip reader raise many kinds for a bad file
+        raise CheckpointError(f"{path}: not a readable checkpoint, truncated or corrupted "
+                              f"({type(exc).__name__}); nothing was changed") from None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: not a checkpoint (a {type(state).__name__})")
+    return state
 
 
 def generator_state(rng: np.random.Generator) -> dict[str, Any]:

@@ -28,7 +28,6 @@ from common.config import (
 )
 from common.run.checks import check_run
 
-
 # A run of a few minutes, the default of every program and of `make up` / `make train`; the
 # paper's protocol is --env highway-v0 --steps 50000 (and the level and seed of the table)
 DEFAULT_RUN = {"method": "bagsac", "level": "moderate", "env_id": "highway-fast-v0", "seed": 42,

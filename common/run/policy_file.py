@@ -49,6 +49,8 @@ def load(path: Path) -> tuple[RunConfig, ActingPolicy, dict[str, Any]]:
     """The config, the actors (the control actor deterministic at eval) and the file's other
     fields (code, env_steps, updates, and D's weights under modules.distill)."""
     path = Path(path)
+    if not path.is_file():
+        raise PolicyFileError(f"{path}: no such policy file")
     try:
         saved = checkpoint.load(path)
         cfg, _ = from_saved(json.loads(saved["config"]))
@@ -57,8 +59,6 @@ def load(path: Path) -> tuple[RunConfig, ActingPolicy, dict[str, Any]]:
             if module is not None:
                 module.load_state_dict(saved["modules"][name])
                 module.eval()
-    except FileNotFoundError:
-        raise PolicyFileError(f"{path}: no such policy file") from None
     except Exception as exc:  # torch and json raise many kinds for a damaged file
         raise PolicyFileError(f"{path}: not a readable policy file "
                               f"({type(exc).__name__}: {exc})"[:300]) from None

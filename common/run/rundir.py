@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import IO
 
 from common.config import ConfigError, RunConfig, config_differences
+from common.run import checkpoint
 
 CHECKPOINTS = "checkpoints"
 CONFIG = "config.json"
@@ -109,8 +110,10 @@ def status_of(run_dir: Path) -> str | None:
         return None
 
 
-def prepare(run_dir: Path, cfg: RunConfig, resume: bool, process: str) -> None:
-    """Get `run_dir` ready for a fresh start or a resume of `process`; ConfigError if it can't."""
+def prepare(run_dir: Path, cfg: RunConfig, resume: bool, process: str) -> dict | None:
+    """Get `run_dir` ready for a fresh start, or for a resume of `process`, whose checkpoint it
+    reads and returns; ConfigError (or CheckpointError, for a damaged checkpoint) if it can't,
+    with nothing in the run changed."""
     if resume:
         try:
             saved = json.loads((run_dir / CONFIG).read_text())
@@ -130,8 +133,9 @@ def prepare(run_dir: Path, cfg: RunConfig, resume: bool, process: str) -> None:
         if not checkpoint_path(run_dir, process).exists():
             raise ConfigError(f"run_id: run {cfg.run_id!r} has no checkpoint of {process} yet "
                               f"(train.checkpoint_every={cfg.train.checkpoint_every}); start it again")
+        state = checkpoint.load(checkpoint_path(run_dir, process))
         (run_dir / "summary.json").unlink(missing_ok=True)
-        return
+        return state
     if status_of(run_dir) == "done":
         raise ConfigError(f"run_id: run {cfg.run_id!r} is finished ({run_dir / 'summary.json'}); "
                           "choose another --run-id")
@@ -142,3 +146,4 @@ def prepare(run_dir: Path, cfg: RunConfig, resume: bool, process: str) -> None:
             rrd.unlink()
         shutil.rmtree(run_dir / CHECKPOINTS, ignore_errors=True)
         shutil.rmtree(run_dir / "logs", ignore_errors=True)
+    return None

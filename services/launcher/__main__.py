@@ -27,6 +27,7 @@ from common.bus.session import REFUSED, AliveSet, client_config, open_session
 from common.config import ConfigError, RunConfig, from_dict
 from common.run import procstat, provenance, rundir
 from common.run import summary as run_summary
+from common.run.checkpoint import CheckpointError
 from common.run.cli import add_config_arguments, parse_config
 from common.run.procstat import CpuWindow
 from common.run.summary import RunSummary
@@ -130,8 +131,9 @@ def up(args: argparse.Namespace, cfg: RunConfig) -> int:
     try:
         ownership = rundir.own(run_dir, "launcher")  # held until this launcher exits
         rundir.prepare(run_dir, cfg, args.resume, "learner-0")
-    except ConfigError as exc:
-        print(f"config error: {exc}", file=sys.stderr)
+    except (ConfigError, CheckpointError) as exc:
+        print(f"{'config' if isinstance(exc, ConfigError) else 'resume'} error: {exc}",
+              file=sys.stderr)
         return 2
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_path = rundir.write_config(run_dir, cfg)

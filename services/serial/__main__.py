@@ -7,6 +7,7 @@ import json
 import sys
 
 from common.config import ConfigError
+from common.run.checkpoint import CheckpointError
 from common.run.cli import add_config_arguments, parse_config
 from services.serial.trainer import SerialTrainer
 
@@ -24,6 +25,9 @@ def main(argv: list[str] | None = None) -> int:
         trainer = SerialTrainer(cfg, live_url=args.live, quiet=args.quiet, resume=args.resume)
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
+        return 2
+    except CheckpointError as exc:
+        print(f"resume error: {exc}", file=sys.stderr)
         return 2
     summary = trainer.run()
     print(json.dumps(summary, indent=2))

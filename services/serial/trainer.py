@@ -45,10 +45,14 @@ class SerialTrainer:
         builder.seed_process(tr.seed, tr.torch_threads)
         self.run_dir = rundir.run_dir_of(cfg)
         self.ownership = rundir.own(self.run_dir, "serial")  # held until close()
-        rundir.prepare(self.run_dir, cfg, resume, "serial")
+        self.checkpoint_path = rundir.checkpoint_path(self.run_dir, "serial")
+        try:  # a refused start releases the run and changes none of its files
+            saved = rundir.prepare(self.run_dir, cfg, resume, "serial")
+        except BaseException:
+            self.ownership.close()
+            raise
         rundir.write_config(self.run_dir, cfg)
         provenance.record(self.run_dir, "serial", resume)
-        self.checkpoint_path = rundir.checkpoint_path(self.run_dir, "serial")
         self.quiet = quiet
         self.learner = builder.make_training_learner(cfg)
         self.initial_weights = builder.learner_fingerprint(self.learner)
@@ -65,7 +69,6 @@ class SerialTrainer:
         self.last_eval: EvalResult | None = None
         self.eval_seconds = self.started = self.resumed_seconds = 0.0
         self.checkpoint_seconds: list[float] = []
-        saved = checkpoint.load(self.checkpoint_path) if resume else None
         self.metrics = MetricsWriter(self.run_dir / "metrics.jsonl",
                                      resume_at=saved["metrics_bytes"] if saved else None)
         if saved:
