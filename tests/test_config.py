@@ -143,3 +143,11 @@ def test_every_program_shares_one_default_run_and_prints_or_lists_its_config(cap
     fields = {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()}
     assert fields["pomdp.level"] == ["str", '"severe"'] and fields["sac.gamma"] == ["float", "0.99"]
     assert fields["ensemble.train_start"] == ["int", "0"]
+
+
+def test_the_launcher_starts_without_importing_torch():
+    """`make down` and `make status` stay quick: the launcher's imports leave torch out (a
+    resume loads the checkpoint, and torch, only when it is asked for)."""
+    probe = ("import sys, services.launcher.__main__, common.run.rundir; "
+             "sys.exit(1 if 'torch' in sys.modules else 0)")
+    assert subprocess.run([sys.executable, "-c", probe], timeout=60).returncode == 0

@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.run.errors import CheckpointError
+
 
 def to_storable(value: Any) -> Any:
     """numpy arrays -> tensors, numpy scalars -> Python numbers, recursively."""
@@ -43,10 +45,6 @@ def save(path: Path, state: dict[str, Any]) -> float:
         os.fsync(f.fileno())
     os.replace(tmp, path)
     return time.perf_counter() - start
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be read back; the message names the file and why."""
 
 
 def load(path: Path) -> dict[str, Any]:

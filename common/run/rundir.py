@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import IO
 
 from common.config import ConfigError, RunConfig, config_differences
-from common.run import checkpoint
 
 CHECKPOINTS = "checkpoints"
 CONFIG = "config.json"
@@ -133,7 +132,8 @@ def prepare(run_dir: Path, cfg: RunConfig, resume: bool, process: str) -> dict |
         if not checkpoint_path(run_dir, process).exists():
             raise ConfigError(f"run_id: run {cfg.run_id!r} has no checkpoint of {process} yet "
                               f"(train.checkpoint_every={cfg.train.checkpoint_every}); start it again")
-        state = checkpoint.load(checkpoint_path(run_dir, process))
+        from common.run import checkpoint  # torch: only a resume reads one (the launcher's
+        state = checkpoint.load(checkpoint_path(run_dir, process))  # start stays torch-free)
         (run_dir / "summary.json").unlink(missing_ok=True)
         return state
     if status_of(run_dir) == "done":

@@ -27,8 +27,8 @@ from common.bus.session import REFUSED, AliveSet, client_config, open_session
 from common.config import ConfigError, RunConfig, from_dict
 from common.run import procstat, provenance, rundir
 from common.run import summary as run_summary
-from common.run.checkpoint import CheckpointError
 from common.run.cli import add_config_arguments, parse_config
+from common.run.errors import CheckpointError
 from common.run.procstat import CpuWindow
 from common.run.summary import RunSummary
 from common.security.access import LAUNCHER

@@ -7,8 +7,8 @@ import json
 import sys
 
 from common.config import ConfigError
-from common.run.checkpoint import CheckpointError
 from common.run.cli import add_config_arguments, parse_config
+from common.run.errors import CheckpointError
 from services.serial.trainer import SerialTrainer
 
 
