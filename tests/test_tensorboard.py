@@ -31,7 +31,8 @@ def test_a_run_writes_its_records_as_scalars_live_and_converts_again(tmp_path):
     SerialTrainer(cfg, quiet=True).run()
     live = scalars(run_dir / tb.DIRNAME)
     records = list(read_metrics(run_dir / "metrics.jsonl"))
-    lambdas = [(r["env_step"], r["lambda"]) for r in records if r["kind"] == "step"]
+    lambdas = [(r["env_step"], r["lambda"]) for r in records
+               if r["kind"] == "step" and r["env_step"] % tb.STEP_EVERY == 0]  # serial: every step
     assert [(s, pytest.approx(v)) for s, v in live["step/lambda"]] == lambdas
     evals = [(r["env_step"], r["mean_return"]) for r in records if r["kind"] == "eval"]
     assert [(s, pytest.approx(v)) for s, v in live["eval/mean_return"]] == evals
@@ -40,16 +41,17 @@ def test_a_run_writes_its_records_as_scalars_live_and_converts_again(tmp_path):
     exported = export_run(run_dir, tmp_path / "results")
     compact = scalars(tb.convert(exported))
     assert compact["eval/mean_return"] == live["eval/mean_return"]
-    assert len(compact["step/lambda"]) == len(lambdas)  # under 2,000 steps: every row kept
+    assert compact["step/lambda"] == live["step/lambda"]  # under 2,000 steps: every row exported
 
 
 def test_a_resumed_writer_keeps_only_the_records_before_its_resume_point(tmp_path):
     writer = MetricsWriter(tmp_path / "metrics.jsonl")
     writer.write("step", 0, **{"lambda": 0.5})
+    writer.write("step", 1, **{"lambda": 0.45})  # within STEP_EVERY of the last: not an event
     cut = writer.tell()
-    writer.write("step", 1, **{"lambda": 0.4})
+    writer.write("step", 10, **{"lambda": 0.4})
     writer.close()
     resumed = MetricsWriter(tmp_path / "metrics.jsonl", resume_at=cut)
-    resumed.write("step", 1, **{"lambda": 0.3})
+    resumed.write("step", 10, **{"lambda": 0.3})
     resumed.close()
-    assert scalars(tmp_path / tb.DIRNAME)["step/lambda"] == [(0, 0.5), (1, pytest.approx(0.3))]
+    assert scalars(tmp_path / tb.DIRNAME)["step/lambda"] == [(0, 0.5), (10, pytest.approx(0.3))]

@@ -1,6 +1,6 @@
 """TensorBoard event files of a run, `runs/<id>/tb/`, from the same records as metrics.jsonl:
-every numeric value of a step, episode, eval or summary record becomes the scalar
-`<kind>/<name>` at its env step (eval returns, lambda_t, u_t, losses, throughput, ...).
+every numeric value of a step (one every STEP_EVERY env steps), episode, eval or summary record
+becomes the scalar `<kind>/<name>` at its env step (eval returns, lambda_t, u_t, losses, ...).
 
 The format is written here (TFRecord framing with masked CRC-32C around `Event` protobufs with
 one `Summary` of simple values), so runs need no TensorBoard install; `tensorboard --logdir
@@ -22,6 +22,10 @@ from typing import Any, Iterable
 
 DIRNAME = "tb"
 KINDS = ("step", "episode", "eval", "summary")
+# A step record at least this many env steps after the last one written: a serial run logs
+# every step, and its event's CRC in Python costs ~0.17 ms, 1.5% of a step; every 10th keeps
+# the curves and ~0.15% of that.
+STEP_EVERY = 10
 
 
 def _crc32c_table() -> list[int]:
@@ -93,6 +97,7 @@ class EventWriter:
         name = f"events.out.tfevents.{int(time.time())}.{socket.gethostname()}.bagsac"
         self.file = (directory / name).open("ab")
         self._record(event(time.time(), 0, file_version="brain.Event:2"))
+        self.next_step = 0  # env step from which the next step record is written
 
     def _record(self, data: bytes) -> None:
         header = struct.pack("<Q", len(data))
@@ -101,10 +106,14 @@ class EventWriter:
 
     def write(self, record: dict[str, Any], wall_time: float | None = None) -> None:
         """One metrics record's scalars (nothing when it has none)."""
+        kind, step = record.get("kind"), int(record["env_step"])
+        if kind not in KINDS or (kind == "step" and step < self.next_step):
+            return
         values = scalars_of(record)
-        if values and record.get("kind") in KINDS:
-            self._record(event(time.time() if wall_time is None else wall_time,
-                               int(record["env_step"]), values))
+        if values:
+            self._record(event(time.time() if wall_time is None else wall_time, step, values))
+            if kind == "step":
+                self.next_step = step + STEP_EVERY
 
     def flush(self) -> None:
         self.file.flush()
