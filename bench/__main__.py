@@ -21,7 +21,8 @@
    bench/throughput.py); every run with `--update` (default compiled, as the paper-protocol
    command);
 4. `grid` (not in the default set: about 30 minutes): runs per hour of a paper-protocol grid
-   slice swept with JOBS=2, serial against cluster (bench/grid_rate.py).
+   slice swept with JOBS=2, serial against cluster (bench/grid_rate.py); `tensorboard`: a
+   step record's cost with and without event files (bench/tensorboard_cost.py).
 
 Writes bench-results/bench.json and bench-results/bench.png. Run nothing else meanwhile: the
 ratios are only meaningful on an otherwise idle machine.
@@ -46,6 +47,7 @@ from bench import (
     neighbour,
     replay,
     sim,
+    tensorboard_cost,
     throughput,
     update,
 )
@@ -213,6 +215,12 @@ def bench_grid(args: argparse.Namespace) -> dict:
     return r
 
 
+def bench_tensorboard(args: argparse.Namespace) -> dict:
+    r = tensorboard_cost.measure()
+    print(f"  tensorboard: {tensorboard_cost.describe(r)}", flush=True)
+    return r
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -234,7 +242,8 @@ def main() -> None:
     sections = {"sim": bench_sim, "actor": bench_actor, "eval": bench_eval, "update": bench_update,
                 "variants": bench_variants, "ensemble": bench_ensemble, "neighbour": bench_neighbour,
                 "checkpoint": bench_checkpoint,
-                "replay": bench_replay, "throughput": bench_throughput, "grid": bench_grid}
+                "replay": bench_replay, "throughput": bench_throughput, "grid": bench_grid,
+                "tensorboard": bench_tensorboard}
     chosen = [s.strip() for s in args.only.split(",")]
     unknown = set(chosen) - set(sections)
     if unknown:

@@ -23,8 +23,8 @@ from typing import Any, Iterable
 DIRNAME = "tb"
 KINDS = ("step", "episode", "eval", "summary")
 # A step record at least this many env steps after the last one written: a serial run logs
-# every step, and its event's CRC in Python costs ~0.17 ms, 1.5% of a step; every 10th keeps
-# the curves and ~0.15% of that.
+# every step, and an event per record costs ~0.1 ms in Python, ~1% of a step; every 10th keeps
+# the curves at 0.2% (make bench ARGS="--only tensorboard").
 STEP_EVERY = 10
 
 
