@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Callable
 
 from experiments.ablations import ablation_builders, claims_intervals, claims_per_seed
-from experiments.grids import UNGUIDED
+from experiments.grids import PAPER_ENV, PAPER_STEPS, UNGUIDED
 from experiments.plots import plot_all
 from experiments.runs import Run, scan
 from experiments.tables import (
@@ -137,7 +137,9 @@ def report(runs_dir: Path, out: Path, plots: bool = True, partial: bool = False,
     by_setting: dict[tuple[str, int, int, int], list[Run]] = defaultdict(list)
     for r in runs:
         by_setting[r.setting].append(r)
-    for (env_id, steps, every, episodes), setting_runs in sorted(by_setting.items()):
+    # the paper's protocol first, then the other settings in order
+    paper_first = sorted(by_setting.items(), key=lambda kv: (kv[0][:2] != (PAPER_ENV, PAPER_STEPS), kv[0]))
+    for (env_id, steps, every, episodes), setting_runs in paper_first:
         setting = f"{env_id}, {steps} steps, eval every {every} steps on {episodes} episodes"
         cohorts = sorted({r.cohort for r in setting_runs}, key=cohort_order)
         for cohort in cohorts:

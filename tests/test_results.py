@@ -284,3 +284,12 @@ def test_one_colour_per_method_in_every_figure_and_the_forest_plot_of_final_scor
     (ax,), legend = bars.axes, bars.legends[0]
     xlabel = ax.xaxis.label.get_window_extent()
     assert legend.get_window_extent().y1 <= xlabel.y0  # the legend below the x-label, clear of it
+
+
+def test_the_papers_protocol_comes_first_in_the_report(tmp_path):
+    write_run(tmp_path, "bagsac", "severe", 42, [10.0] * 5, steps=10_000)
+    write_run(tmp_path / "b", "bagsac", "severe", 42, [20.0] * 5, steps=50_000)
+    (tmp_path / "b" / "bagsac-severe-s42").rename(tmp_path / "bagsac-severe-s42-50k")
+    sections = [line for line in report(tmp_path, tmp_path / "o", plots=False).splitlines()
+                if line.startswith("## highway-v0")]
+    assert [s.split(",")[1].strip() for s in sections] == ["50000 steps", "10000 steps"]
