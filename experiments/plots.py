@@ -29,6 +29,7 @@ def colour(method: str) -> str:
 
 
 def learning_curves(ix: Index, level: str) -> Series:
+    """Each method's eval return over training: the mean over seeds, its band the seeds' range."""
     series = []
     for m in ix.methods:
         runs = ix.get(m, level)
@@ -37,9 +38,9 @@ def learning_curves(ix: Index, level: str) -> Series:
         steps = sorted({e["env_step"] for r in runs for e in r.evals})
         by_step = [{e["env_step"]: e["mean_return"] for e in r.evals} for r in runs]
         table = np.array([[row.get(s, np.nan) for s in steps] for row in by_step], dtype=float)
-        mean, std = np.nanmean(table, axis=0), np.nanstd(table, axis=0)
         series.append((m, f"{m} ({seeds_text(len(runs))})", np.asarray(steps, dtype=float),
-                       mean, (mean - std, mean + std)))
+                       np.nanmean(table, axis=0),
+                       (np.nanmin(table, axis=0), np.nanmax(table, axis=0))))
     return series
 
 
@@ -216,7 +217,7 @@ def plot_all(ix: Index, levels, setting_name: str, episodes: int, out: Path
         return {lv: make(lv) for lv in levels}
 
     plots = [
-        (f"Learning curves, mean ± std over seeds\n{setting_name}",
+        (f"Learning curves, mean over seeds, band: the seeds' range\n{setting_name}",
          lambda: per_level(lambda lv: learning_curves(ix, lv)),
          f"eval return (reward, mean of {episodes} episodes)", "learning_curves", False),
         (f"lambda_t over training, median and P10-P90 of every seed\n{setting_name}",

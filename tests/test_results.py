@@ -293,3 +293,16 @@ def test_the_papers_protocol_comes_first_in_the_report(tmp_path):
     sections = [line for line in report(tmp_path, tmp_path / "o", plots=False).splitlines()
                 if line.startswith("## highway-v0")]
     assert [s.split(",")[1].strip() for s in sections] == ["50000 steps", "10000 steps"]
+
+
+def test_learning_curves_draw_the_mean_with_the_seeds_range(tmp_path):
+    from experiments.plots import learning_curves
+    from experiments.runs import scan
+    from experiments.tables import Index
+    write_run(tmp_path, "fixed", "severe", 42, [10.0, 50.0, 30.0])
+    write_run(tmp_path, "fixed", "severe", 123, [30.0, 10.0, 60.0])
+    write_run(tmp_path, "fixed", "severe", 7, [20.0, 30.0, 30.0])
+    (method, label, x, y, (low, high)), = learning_curves(Index(scan(tmp_path)), "severe")
+    assert (method, label, list(x)) == ("fixed", "fixed (3 seeds)", [1500.0, 3000.0, 4500.0])
+    assert list(y) == [20.0, 30.0, 40.0] and list(low) == [10.0, 10.0, 30.0]
+    assert list(high) == [30.0, 50.0, 60.0]
