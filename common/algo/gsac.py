@@ -1,5 +1,7 @@
 """The GSAC learner: twin critic, guiding actor, control actor, distillation net D and the two
-entropy temperatures, updated in the order of paper Algorithm 1.
+entropy temperatures, updated in the order of paper Algorithm 1. `GSACLearner.update` is the
+specification of the update: the faster paths (common/algo/manual_gsac.py, `sac.update=manual`
+and `compiled`) compute the same gradients by hand and are tested against it.
 
 Vanilla SAC (`sac.guided = False`) keeps only the control actor and puts the critic on o_t: the
 replay then has no state columns at all, so privileged input cannot reach it.

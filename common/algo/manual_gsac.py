@@ -159,7 +159,8 @@ class CriticPass:
 
 
 class ManualGradientGSACLearner(GSACLearner):
-    """GSACLearner whose `update` computes every gradient by hand (see the module docstring).
+    """GSACLearner whose `update` computes every gradient by hand (see the module docstring):
+    the same step as `GSACLearner.update` in common/algo/gsac.py, the specification to read.
 
     `compiled`: the whole update but its noise draws is one torch.compile graph (Inductor
     fuses the elementwise tails and the Adam and Polyak steps; the matmuls stay MKL's): one

@@ -49,7 +49,9 @@ def seed_process(seed: int, threads: int) -> None:
 
 def make_learner(cfg: RunConfig) -> GSACLearner | GRUSACLearner:
     """The GSAC (or, recurrent, GRU-SAC) networks and optimisers, initialised from
-    `train.seed`, with the update of `sac.update`."""
+    `train.seed`, with the update of `sac.update`. The update to read is `GSACLearner.update`
+    (common/algo/gsac.py, Algorithm 1 as written, `autograd`); `manual` (the default) and
+    `compiled` compute the same gradients by hand, faster, and are tested against it."""
     torch.manual_seed(cfg.train.seed)
     if cfg.recurrent.enabled:
         return GRUSACLearner(cfg)
