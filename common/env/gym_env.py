@@ -58,7 +58,7 @@ class HighwayPOMDPEnv(gym.Env):
         elif seed is None:
             seed = int(self.np_random.integers(2**31))
         state, history = self._env.reset(seed=seed)
-        return history, {"state": state, "blind": False}
+        return history, {"state": state, "blind": self._env.obs_model.blind}
 
     def step(self, action):
         out = self._env.step(np.asarray(action, dtype=np.float32))
