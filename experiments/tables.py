@@ -147,6 +147,13 @@ class Index:
         return sorted((v for m, lv, v in self.groups if (m, lv) == (method, level)),
                       key=lambda v: (v != (), repr(v)))
 
+    def cells(self, methods, levels):
+        """(method, level, variant, runs) of every cell with runs, in the given orders."""
+        for m in methods:
+            for lv in levels:
+                for variant in self.variants(m, lv):
+                    yield m, lv, variant, self.get(m, lv, variant)
+
     def take_used(self) -> list[str]:
         used, self.used = sorted(self.used), set()
         return used
@@ -416,18 +423,16 @@ def variant_text(variant: tuple) -> str:
 
 def activity_table(ix: Index, methods, levels) -> Table:
     rows = []
-    for m in methods:
-        for lv in levels:
-            for variant in ix.variants(m, lv):
-                for r in ix.get(m, lv, variant):
-                    a = r.activity
-                    p = None if variant else paper.LAMBDA_ACTIVITY.get((m, lv, r.seed))
-                    how = NA if a is None else (f"scaled ({a.active_records} of {a.records} "
-                                                f"records)" if a.scaled else "exact")
-                    delta = NA if a is None or p is None else f"{100 * (a.share - p.share):+.1f}"
-                    rows.append([m, lv, variant_text(variant), f"s{r.seed}",
-                                 activity_text(a) if a else NA, how,
-                                 f"~{p.count:.0f} ({100 * p.share:.1f}%)" if p else NA, delta])
+    for m, lv, variant, runs in ix.cells(methods, levels):
+        for r in runs:
+            a = r.activity
+            p = None if variant else paper.LAMBDA_ACTIVITY.get((m, lv, r.seed))
+            how = NA if a is None else (f"scaled ({a.active_records} of {a.records} "
+                                        f"records)" if a.scaled else "exact")
+            delta = NA if a is None or p is None else f"{100 * (a.share - p.share):+.1f}"
+            rows.append([m, lv, variant_text(variant), f"s{r.seed}",
+                         activity_text(a) if a else NA, how,
+                         f"~{p.count:.0f} ({100 * p.share:.1f}%)" if p else NA, delta])
     return Table("Steps with lambda_t > lambda_min + 0.01 (count, % of the run), per run",
                  ["method", "level", "variant", "seed", "ours", "counted", "paper",
                   "Δ share (pp)"], rows,
@@ -536,17 +541,14 @@ def collapse_table(ix: Index, methods, levels) -> Table:
     """Per run of a calibrated schedule: lambda_t's activity and how soon after the warmup it
     falls to lambda_min (experiments.collapse), beside the paper's ~3K steps."""
     rows = []
-    for m in methods:
-        for lv in levels:
-            for variant in ix.variants(m, lv):
-                for r in ix.get(m, lv, variant):
-                    c = r.collapse
-                    if c is None:
-                        continue
-                    rows.append([m, lv, variant_text(variant), f"s{r.seed}",
-                                 f"{100 * c.active_share:.1f}%", f"{100 * c.active_after:.1f}%",
-                                 NA if c.first_at_min is None else str(c.first_at_min),
-                                 NA if c.settled is None else str(c.settled)])
+    for m, lv, variant, runs in ix.cells(methods, levels):
+        for r in runs:
+            c = r.collapse
+            if c is not None:
+                rows.append([m, lv, variant_text(variant), f"s{r.seed}",
+                             f"{100 * c.active_share:.1f}%", f"{100 * c.active_after:.1f}%",
+                             NA if c.first_at_min is None else str(c.first_at_min),
+                             NA if c.settled is None else str(c.settled)])
     return Table("lambda_t after the warmup: activity and collapse, per run",
                  ["method", "level", "variant", "seed", "active, whole run", "active after W",
                   "steps to lambda_min", "steps to settled"], rows,
@@ -561,19 +563,17 @@ def transfer_table(ix: Index, methods, levels) -> Table:
     """Each method and training level with scored policies (experiments.transfer): the mean
     return over seeds at each POMDP level it was scored at, on the same scenarios for all."""
     rows, scored_at, episodes = [], list(POMDP_LEVELS), set()
-    for m in methods:
-        for trained in levels:
-            for variant in ix.variants(m, trained):
-                runs = [r for r in ix.get(m, trained, variant) if r.transfer]
-                if not runs:
-                    continue
-                episodes.update(r.transfer["episodes"] for r in runs)
-                cells = []
-                for lv in scored_at:
-                    values = [r.transfer["scores"][lv]["mean_return"] for r in runs
-                              if lv in r.transfer["scores"]]
-                    cells.append(fmt(float(np.mean(values))) if values else NA)
-                rows.append([m, variant_text(variant), trained, str(len(runs)), *cells])
+    for m, trained, variant, cell_runs in ix.cells(methods, levels):
+        runs = [r for r in cell_runs if r.transfer]
+        if not runs:
+            continue
+        episodes.update(r.transfer["episodes"] for r in runs)
+        cells = []
+        for lv in scored_at:
+            values = [r.transfer["scores"][lv]["mean_return"] for r in runs
+                      if lv in r.transfer["scores"]]
+            cells.append(fmt(float(np.mean(values))) if values else NA)
+        rows.append([m, variant_text(variant), trained, str(len(runs)), *cells])
     return Table("Transfer: trained at one level, scored at each (mean return, mean over seeds)",
                  ["method", "variant", "trained at", "seeds", *scored_at], rows,
                  f"Each run's policy.pt, its deterministic control actor on o_t, over "
